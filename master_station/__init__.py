@@ -1,0 +1,1 @@
+"""master_station process shell (see its issue)."""

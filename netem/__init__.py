@@ -1,0 +1,1 @@
+"""netem process shell (see its issue)."""

@@ -1,0 +1,1 @@
+"""Core library of the teleoperation emulator: models, control laws, channel, station, twin."""

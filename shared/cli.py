@@ -1,0 +1,137 @@
+"""The `teleop` command: sim, show, demo, bench (each subcommand is a small function)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .schema import ConfigError
+
+EXIT_CONFIG = 2
+
+
+def fail_config(exc: ConfigError) -> int:
+    print(f"teleop: config error: {exc}", file=sys.stderr)
+    return EXIT_CONFIG
+
+
+def add_scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
+    """SCENARIO and --set, shared by every command and process."""
+    if optional:
+        p.add_argument("scenario", nargs="?", default="paper-damping",
+                       help="built-in name or TOML file (default: paper-damping)")
+    else:
+        p.add_argument("scenario", help="built-in name (paper-damping, paper-push, ...) or TOML file")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one scenario key; VALUE is read as TOML (a bare word is a string)")
+
+
+def cmd_show(args) -> int:
+    from . import scenario
+
+    try:
+        sc = scenario.load(args.scenario, args.sets)
+    except ConfigError as exc:
+        return fail_config(exc)
+    if args.json:
+        print(json.dumps(sc.nested(), indent=2))
+    else:
+        print(sc.to_toml(), end="")
+    return 0
+
+
+def cmd_sim(args) -> int:
+    from . import scenario, twin
+
+    try:
+        sc = scenario.load(args.scenario, args.sets)
+    except ConfigError as exc:
+        return fail_config(exc)
+    out = Path(args.out)
+    run = twin.TwinRun(sc)
+    summ = run.run()
+    summ["wall_s"] = round(run.wall_s, 3)
+    twin.write_trace(out / "trace.npz", run)
+    twin.write_json(out / "summary.json", summ)
+    print(format_summary(summ))
+    print(f"wrote {out / 'summary.json'} and {out / 'trace.npz'} "
+          f"({summ['master']['ticks']} ticks in {run.wall_s:.2f} s wall)")
+    return 0
+
+
+def format_summary(s: dict) -> str:
+    """A few human lines from a summary dict."""
+
+    def fmt(xs):
+        return "[" + ", ".join("-" if x is None else f"{x:.4g}" for x in xs) + "]"
+
+    lines = [f"{s['scenario']}: controller {s['controller']}, delays m2s {s['delays_s']['m2s']} s "
+             f"/ s2m {s['delays_s']['s2m']} s, "
+             + (f"DIVERGED at {s['diverged_at_s']:.3f} s" if s["diverged"] else "no divergence")]
+    for role in ("master", "slave"):
+        m = s.get(role)
+        if m:
+            lines.append(f"  {role:6}  max|e|/rho {fmt(m['max_ratio'])}  outside {fmt(m['violation_fraction'])}"
+                         f"  rms tail {fmt(m['rms_tail'])} rad  max|tau| {fmt(m['max_abs_tau'])} N m")
+    return "\n".join(lines)
+
+
+def cmd_bench(args) -> int:
+    from . import scenario, twin
+
+    try:
+        sc = scenario.load(args.scenario, args.sets)
+    except ConfigError as exc:
+        return fail_config(exc)
+    rates = []
+    for i in range(args.repeat):
+        run = twin.TwinRun(sc, record=True)
+        run.run()
+        sim_s = run.master.rows / sc["run.rate_hz"]
+        rates.append(sim_s / run.wall_s)
+        print(f"run {i + 1}: {sim_s:.1f} simulated s in {run.wall_s:.3f} wall s "
+              f"= {sim_s / run.wall_s:.1f}x real time")
+    rates.sort()
+    print(f"teleop sim {sc.name}: median {rates[len(rates) // 2]:.1f}x real time "
+          f"(best {rates[-1]:.1f}x) over {len(rates)} runs, one process, one core")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="teleop", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("sim", help="run a scenario offline (virtual time), write summary + trace")
+    add_scenario_args(p)
+    p.add_argument("--out", default="out/sim", help="output folder (default: out/sim)")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("show", help="print the fully resolved scenario, every default included")
+    add_scenario_args(p)
+    p.add_argument("--json", action="store_true", help="JSON instead of TOML")
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("bench", help="benchmark: simulated seconds per wall second of `sim`")
+    add_scenario_args(p, optional=True)
+    p.add_argument("--repeat", type=int, default=3)
+    p.set_defaults(func=cmd_bench)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        rc = args.func(args)
+    except ConfigError as exc:
+        return fail_config(exc)
+    del t0
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

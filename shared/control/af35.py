@@ -1,0 +1,28 @@
+"""The paper's "traditional adaptive fuzzy" controller (35), exactly as printed."""
+
+from __future__ import annotations
+
+from .base import AdaptiveFuzzy, Controller, PeerState
+from .funnel import Funnel
+
+
+class AF35(Controller):
+    """tau_i = -k_i2 v + W^T phi(Z) - e_i - v / (|v| + exp(-kappa t)) theta,  v = dq_i - dq_j(t - T_j).
+
+    The adaptive laws (13), (14) are driven by v in place of Delta x_i2.
+    """
+
+    kind = "af35"
+
+    def __init__(self, funnel: Funnel, dt: float, k2, adaptive: AdaptiveFuzzy):
+        super().__init__(funnel, dt)
+        self.k2 = tuple(k2)
+        self.ad = adaptive
+
+    def update(self, t, q, dq, peer: PeerState):
+        e = self.errors(t, q, peer)
+        v = (dq[0] - peer.dq[0], dq[1] - peer.dq[1])
+        Z = (*peer.ddq, *peer.dq, *peer.q, *dq, *q)
+        wphi, rob = self.ad.terms(t, Z, v[0], v[1], self.frozen)
+        self.theta, self.W_norm = self.ad.theta, self.ad.W_norm
+        return tuple(-self.k2[j] * v[j] + wphi[j] - e[j] - rob[j] for j in (0, 1))  # (35)

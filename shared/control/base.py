@@ -1,0 +1,85 @@
+"""What every controller shares: the peer's (delayed) state, the update contract, the adaptive part."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .funnel import Funnel
+from .fuzzy import FuzzyBasis
+
+
+@dataclass(frozen=True)
+class PeerState:
+    """The newest state received from the peer: q_j(t - T_j), dq_j(t - T_j), ddq_j(t - T_j)."""
+
+    q: tuple[float, float]
+    dq: tuple[float, float]
+    ddq: tuple[float, float]
+
+
+class Controller:
+    """One `update(t, q, dq, peer) -> tau` from what the station can measure; adaptive state inside.
+
+    After each update `self.e`, `self.rho`, `self.eps`, `self.clamped` describe the step (for the
+    trace and the metrics). `frozen = True` stops adaptation (safe stop).
+    """
+
+    kind = "base"
+
+    def __init__(self, funnel: Funnel, dt: float):
+        self.funnel = funnel
+        self.dt = dt
+        self.frozen = False
+        self.e = (0.0, 0.0)
+        self.rho = funnel.rho0
+        self.eps = (0.0, 0.0)
+        self.clamped = (False, False)
+        self.theta = 0.0
+        self.W_norm = 0.0
+        self.branch: tuple[bool, bool] | None = None  # sign of e_j(0) >= 0, fixed at the first update
+
+    def errors(self, t: float, q, peer: PeerState) -> tuple[float, float]:
+        """e_i(t) = q_i(t) - q_j(t - T_j) (10); fixes the funnel branch at the first call."""
+        e = (q[0] - peer.q[0], q[1] - peer.q[1])
+        if self.branch is None:
+            self.branch = (e[0] >= 0.0, e[1] >= 0.0)
+        self.e = e
+        self.rho = self.funnel.rho(t)
+        return e
+
+    def update(self, t: float, q, dq, peer: PeerState) -> tuple[float, float]:
+        raise NotImplementedError
+
+
+class AdaptiveFuzzy:
+    """W^T phi(Z) with dW/dt = -Gamma phi s^T (13) and the robust term with theta (14), (25).
+
+    `s` is the sliding variable: Delta x_i2 for the PPC, v for (35).
+    """
+
+    def __init__(self, basis: FuzzyBasis, n: int, gamma: float, kappa: float, dt: float):
+        self.basis = basis
+        self.W = np.zeros((basis.rules, n))  # W(0) = 0
+        self.theta = 0.0  # theta(0) = 0
+        self.gamma = gamma
+        self.kappa = kappa
+        self.dt = dt
+
+    def terms(self, t: float, Z, s1: float, s2: float, frozen: bool):
+        """(W^T phi, robust term) at t, then one explicit Euler step of (13), (14)."""
+        phi = self.basis(Z)
+        wphi = phi @ self.W
+        ns = math.hypot(s1, s2)
+        den = ns + math.exp(-self.kappa * t)
+        rob = (s1 / den * self.theta, s2 / den * self.theta)
+        if not frozen:
+            self.W -= (self.dt * self.gamma) * np.outer(phi, (s1, s2))  # (13)
+            self.theta += self.dt * ns * ns / den  # (14)
+        return (float(wphi[0]), float(wphi[1])), rob
+
+    @property
+    def W_norm(self) -> float:
+        return float(np.linalg.norm(self.W))

@@ -1,0 +1,27 @@
+"""Nuno's P+d controller with gravity compensation (SPEC §6)."""
+
+from __future__ import annotations
+
+from ..arm import ArmParams, gravity
+from .base import Controller, PeerState
+from .funnel import Funnel
+
+
+class PD(Controller):
+    """tau_i = -K_i (q_i - q_j(t - T_j)) - B_i dq_i + G_i(q_i).
+
+    Sufficient for stability under constant delays with symmetric gains: B > K (T_m + T_s) / 2.
+    """
+
+    kind = "pd"
+
+    def __init__(self, funnel: Funnel, dt: float, K, B, arm: ArmParams):
+        super().__init__(funnel, dt)
+        self.K = tuple(K)
+        self.B = tuple(B)
+        self.arm = arm
+
+    def update(self, t, q, dq, peer: PeerState):
+        e = self.errors(t, q, peer)
+        g = gravity(self.arm, q[0], q[1])
+        return tuple(-self.K[j] * e[j] - self.B[j] * dq[j] + g[j] for j in (0, 1))

@@ -1,0 +1,65 @@
+"""Operator (master side) and environment (slave side) force models, as joint torques (SPEC §2).
+
+A force model is a callable `ext(t, q1, q2, dq1, dq2) -> (torque1, torque2)` added to the
+controller's torque in (1): +F_h on the master, -F_e on the slave. It is evaluated at every plant
+sub-step, since operator and environment are physical, not sampled.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from .arm import ArmParams, jacobian_transpose_force
+
+ExternalTorque = Callable[[float, float, float, float, float], tuple[float, float]]
+
+
+def no_force(t, q1, q2, dq1, dq2):
+    return (0.0, 0.0)
+
+
+def damping(D) -> ExternalTorque:
+    """F_h = -D_m dq_m (operator), or -F_e = -D_s dq_s (environment): both dissipative."""
+    d1, d2 = float(D[0]), float(D[1])
+
+    def ext(t, q1, q2, dq1, dq2):
+        return (-d1 * dq1, -d2 * dq2)
+
+    return ext
+
+
+def push_force_y(t: float, peak_n: float, rise_s: float, fall_s: float) -> float:
+    """Fig. 9: the operator's tip force in +Y, 0 -> peak over rise_s, back to 0 over fall_s, then 0."""
+    if t <= 0.0:
+        return 0.0
+    if t < rise_s:
+        return peak_n * t / rise_s
+    if t < rise_s + fall_s:
+        return peak_n * (1.0 - (t - rise_s) / fall_s)
+    return 0.0
+
+
+def push(arm: ArmParams, peak_n: float, rise_s: float, fall_s: float) -> ExternalTorque:
+    """F_h = J(q)^T [0, F(t)]: the push of Figs. 9-11 on the master tip."""
+
+    def ext(t, q1, q2, dq1, dq2):
+        return jacobian_transpose_force(arm, q1, q2, 0.0, push_force_y(t, peak_n, rise_s, fall_s))
+
+    return ext
+
+
+def operator_model(values: dict, arm: ArmParams) -> ExternalTorque:
+    kind = values["operator.kind"]
+    if kind == "damping":
+        return damping(values["operator.damping"])
+    if kind == "push":
+        return push(arm, values["operator.push_peak_n"], values["operator.push_rise_s"],
+                    values["operator.push_fall_s"])
+    return no_force
+
+
+def environment_model(values: dict, arm: ArmParams) -> ExternalTorque:
+    kind = values["environment.kind"]
+    if kind == "damping":
+        return damping(values["environment.damping"])
+    return no_force

@@ -1,0 +1,330 @@
+"""Scenarios: the schema with every default written once, TOML files, --set overrides, validation.
+
+A scenario is a TOML file (or a built-in name: the files in `shared/scenarios/`). A file may start
+from another scenario with `base = "NAME-or-path"`. Everything is resolved to a flat mapping of
+dotted keys (`controller.kind`) to checked values; `teleop show` prints it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .schema import ConfigError, Field, all_non_negative, all_positive, non_negative, positive
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+PI = math.pi
+
+
+def _fields() -> dict[str, Field]:
+    F = Field
+    f = {
+        "name": F("str", "custom", "scenario name, reported in summary.json"),
+        "description": F("str", "", "free text"),
+        # run
+        "run.duration_s": F("float", 20.0, "length of the run, s", check=positive),
+        "run.rate_hz": F("float", 1000.0, "control and packet rate of each station, Hz",
+                         check=positive),
+        "run.seed": F("int", 0, "seed of every random generator (network jitter, loss)"),
+        "run.substep_s": F("float", 1e-4, "plant integration sub-step, s (SPEC: <= 1e-4)",
+                           check=positive),
+        "run.history": F("str", "peer-initial",
+                         "what a station uses for the peer before its first packet arrives: "
+                         "'peer-initial' = the peer's q0 from the scenario with dq = ddq = 0; "
+                         "'own' = its own current state (e = 0 until the first packet)",
+                         choices=("peer-initial", "own")),
+        "run.stop_on_violation": F("bool", False,
+                                   "end the run at the first funnel clamp (|e| >= rho)"),
+        "run.q_limit_rad": F("float", 20.0, "divergence: |q| beyond this, rad", check=positive),
+        "run.dq_limit_rad_s": F("float", 200.0, "divergence: |dq| beyond this, rad/s",
+                                check=positive),
+        # arm (both arms identical, SPEC §1)
+        "arm.engine": F("str", "analytic", "plant model", choices=("analytic",)),
+        "arm.m1": F("float", 1.0, "mass at the tip of link 1, kg", check=positive),
+        "arm.m2": F("float", 1.0, "mass at the tip of link 2, kg", check=positive),
+        "arm.l1": F("float", 0.5, "length of link 1, m", check=positive),
+        "arm.l2": F("float", 0.5, "length of link 2, m", check=positive),
+        "arm.g": F("float", 9.81, "gravity, m/s^2", check=non_negative),
+        "arm.friction": F("bool", True, "viscous + Coulomb friction on"),
+        "arm.viscous": F("floats", [3.0, 4.0], "viscous coefficients f_d1, f_d2, N m s/rad",
+                         length=2, check=all_non_negative),
+        "arm.coulomb": F("floats", [5.0, 4.0], "Coulomb levels k1, k2, N m", length=2,
+                         check=all_non_negative),
+        "arm.coulomb_model": F("str", "exact", "sgn(dq) exactly, or tanh(dq / coulomb_v0)",
+                               choices=("exact", "smooth")),
+        "arm.coulomb_v0": F("float", 0.01, "velocity scale of the smoothed sign, rad/s",
+                            check=positive),
+        "arm.disturbance": F("bool", True, "tau_d = gain q_j dq_j sin t on"),
+        "arm.disturbance_gain": F("float", 0.3, "gain of tau_d"),
+        "master.q0": F("floats", [0.2 * PI, 0.1 * PI], "master initial joint angles, rad",
+                       length=2),
+        "slave.q0": F("floats", [0.1 * PI, 0.12 * PI], "slave initial joint angles, rad",
+                      length=2),
+        # operator (master side) and environment (slave side), SPEC §2
+        "operator.kind": F("str", "damping", "force the operator applies to the master",
+                           choices=("damping", "push", "none")),
+        "operator.damping": F("floats", [10.0, 10.0], "D_m of F_h = -D_m dq_m, N m s/rad",
+                              length=2, check=all_non_negative),
+        "operator.push_peak_n": F("float", 10.0, "push: peak tip force in +Y, N"),
+        "operator.push_rise_s": F("float", 1.0, "push: linear rise 0 -> peak, s", check=positive),
+        "operator.push_fall_s": F("float", 1.0, "push: linear fall peak -> 0, s", check=positive),
+        "environment.kind": F("str", "damping", "force the remote environment applies to the slave",
+                              choices=("damping", "none")),
+        "environment.damping": F("floats", [10.0, 10.0], "D_s of F_e = D_s dq_s, N m s/rad",
+                                 length=2, check=all_non_negative),
+        # controller, SPEC §5-6
+        "controller.kind": F("str", "ppc", "control law of both stations",
+                             choices=("ppc", "af35", "af_consistent", "pd")),
+        "controller.k_m1": F("floats", [15.0, 15.0], "k_m1 (diagonal)", length=2,
+                             check=all_positive),
+        "controller.k_m2": F("floats", [30.0, 15.0], "k_m2 (diagonal)", length=2,
+                             check=all_positive),
+        "controller.k_s1": F("floats", [20.0, 20.0], "k_s1 (diagonal)", length=2,
+                             check=all_positive),
+        "controller.k_s2": F("floats", [30.0, 15.0], "k_s2 (diagonal)", length=2,
+                             check=all_positive),
+        "controller.gamma": F("float", 5.0, "Gamma_i = gamma I of (13), both sides (not given "
+                              "by the paper)", check=non_negative),
+        "controller.kappa": F("float", 1.0, "kappa_i of (14), (25), both sides, 1/s (not given "
+                              "by the paper)", check=positive),
+        "controller.rules": F("int", 7, "number l of diagonal Gaussian fuzzy rules",
+                              check=positive),
+        "controller.rule_span": F("float", 1.0, "rule centres evenly spaced on [-span, span] "
+                                  "of the normalised inputs", check=positive),
+        "controller.rule_width": F("float", 1.0, "membership width as a multiple of the centre "
+                                   "spacing", check=positive),
+        "controller.scale_q": F("float", 1.0, "normalisation of q inputs, rad", check=positive),
+        "controller.scale_dq": F("float", 2.0, "normalisation of dq inputs, rad/s",
+                                 check=positive),
+        "controller.scale_ddq": F("float", 20.0, "normalisation of ddq inputs, rad/s^2",
+                                  check=positive),
+        "controller.pd_K": F("floats", [10.0, 10.0], "pd: K (diagonal), N m/rad", length=2,
+                             check=all_non_negative),
+        "controller.pd_B": F("floats", [20.0, 20.0], "pd: B (diagonal), N m s/rad; stable for "
+                             "B > K (T_m + T_s) / 2", length=2, check=all_non_negative),
+        # funnel, SPEC §4
+        "funnel.rho0": F("float", 1.5, "rho(0), rad", check=positive),
+        "funnel.rho_inf": F("float", 0.02, "rho(inf), rad", check=positive),
+        "funnel.decay": F("float", 1.4, "a of exp(-a t), 1/s", check=non_negative),
+        "funnel.delta": F("float", 1.0, "delta of R (asymmetric bound)", check=positive),
+        "funnel.clamp_margin": F("float", 1e-6, "how far inside its domain e/rho is held after "
+                                 "leaving it", check=positive),
+        # safety (applied by the station, so identical offline and live)
+        "safety.tau_max_nm": F("float", 0.0, "torque saturation per joint, N m (0 = off)",
+                               check=non_negative),
+        "safety.hold_damping": F("float", 5.0, "safe stop: damping of the hold law "
+                                 "tau = G(q) - b dq, N m s/rad", check=non_negative),
+    }
+    from .profiles import NETWORK_FIELDS  # the network section belongs to the channel model
+
+    f.update(NETWORK_FIELDS)
+    return f
+
+
+FIELDS: dict[str, Field] = _fields()
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and key not in FIELDS:
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _check(key: str, v: Any) -> Any:
+    fd = FIELDS.get(key)
+    if fd is None:
+        close = [k for k in FIELDS if k.split(".")[-1] == key.split(".")[-1]]
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise ConfigError(key, f"unknown key{hint}")
+    k = fd.kind
+    if k == "float":
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(key, f"expected a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise ConfigError(key, f"must be finite, got {v!r}")
+    elif k == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(key, f"expected an integer, got {v!r}")
+    elif k == "bool":
+        if not isinstance(v, bool):
+            raise ConfigError(key, f"expected true or false, got {v!r}")
+    elif k == "str":
+        if not isinstance(v, str):
+            raise ConfigError(key, f"expected a string, got {v!r}")
+        if fd.choices and v not in fd.choices:
+            raise ConfigError(key, f"must be one of {', '.join(fd.choices)}; got {v!r}")
+    elif k == "floats":
+        if not isinstance(v, list) or any(
+            isinstance(x, bool) or not isinstance(x, (int, float)) for x in v
+        ):
+            raise ConfigError(key, f"expected a list of numbers, got {v!r}")
+        v = [float(x) for x in v]
+        if fd.length is not None and len(v) != fd.length:
+            raise ConfigError(key, f"expected {fd.length} numbers, got {len(v)}")
+        if not all(math.isfinite(x) for x in v):
+            raise ConfigError(key, "every entry must be finite")
+    if fd.check is not None:
+        msg = fd.check(v)
+        if msg:
+            raise ConfigError(key, msg)
+    return v
+
+
+def parse_set(item: str) -> tuple[str, Any]:
+    """'key=value' with value read as a TOML value; a bare word is a string."""
+    if "=" not in item:
+        raise ConfigError(item, "--set expects key=value")
+    key, raw = item.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def _load_file(ref: str, seen: tuple[str, ...] = ()) -> tuple[dict[str, Any], Path | None, str]:
+    """Flat raw values of a scenario file (with its `base` chain), its folder, its name."""
+    path = Path(ref)
+    if not (ref.endswith(".toml") or path.exists()):
+        if ref not in builtin_names():
+            raise ConfigError(
+                "SCENARIO", f"no built-in scenario or file {ref!r} (built-ins: "
+                f"{', '.join(builtin_names())})"
+            )
+        path = SCENARIO_DIR / f"{ref}.toml"
+    if not path.is_file():
+        raise ConfigError("SCENARIO", f"file not found: {ref}")
+    if str(path.resolve()) in seen:
+        raise ConfigError(f"{path}: base", "scenario files include each other in a loop")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), f"not valid TOML: {exc}") from None
+    flat: dict[str, Any] = {}
+    base = data.pop("base", None)
+    if base is not None:
+        if not isinstance(base, str):
+            raise ConfigError(f"{path}: base", "expected a scenario name or path")
+        bref = base if not base.endswith(".toml") else str((path.parent / base))
+        flat, _, _ = _load_file(bref, seen + (str(path.resolve()),))
+    flat.update(_flatten(data))
+    name = flat.get("name") if "name" in _flatten(data) else path.stem
+    return flat, path.parent, name
+
+
+@dataclass
+class Scenario:
+    """A fully resolved scenario: every key of FIELDS with a checked value."""
+
+    name: str
+    values: dict[str, Any]
+    source: str = ""
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    def nested(self) -> dict:
+        out: dict = {}
+        for key, v in self.values.items():
+            node = out
+            parts = key.split(".")
+            for p in parts[:-1]:
+                node = node.setdefault(p, {})
+            node[parts[-1]] = v
+        return out
+
+    def canonical_json(self) -> str:
+        return json.dumps(self.values, sort_keys=True, separators=(",", ":"))
+
+    def digest(self) -> str:
+        """sha256 of the resolved values: two processes agree iff they run the same scenario."""
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+
+    def diff(self, other_values: dict[str, Any]) -> list[str]:
+        keys = set(self.values) | set(other_values)
+        return sorted(k for k in keys if self.values.get(k) != other_values.get(k))
+
+    def to_toml(self) -> str:
+        """The resolved scenario as TOML, each key with its documentation as a comment."""
+        lines = [f"# scenario {self.name!r} resolved from {self.source}"]
+        sections: dict[str, list[str]] = {}
+        for key in FIELDS:
+            sec, _, leaf = key.rpartition(".")
+            sections.setdefault(sec, []).append(key)
+        for sec, keys in sections.items():
+            if sec:
+                lines.append(f"\n[{sec}]")
+            for key in keys:
+                leaf = key.rpartition(".")[2]
+                lines.append(f"{leaf} = {_toml_value(self.values[key])}  # {FIELDS[key].doc}")
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    return str(v)
+
+
+def load(ref: str, sets: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """Resolve SCENARIO (built-in name or TOML path) with `--set key=value` overrides."""
+    raw, folder, name = _load_file(ref)
+    overrides = dict(parse_set(s) for s in sets)
+    raw.update(overrides)
+    values: dict[str, Any] = {}
+    for key, v in raw.items():
+        values[key] = _check(key, v)
+    for key, fd in FIELDS.items():
+        if key not in values:
+            values[key] = fd.default if not isinstance(fd.default, list) else list(fd.default)
+    from .profiles import resolve_network
+
+    resolve_network(values, folder)
+    _cross_checks(values)
+    name = values["name"] if "name" in raw else name
+    values["name"] = name
+    return Scenario(name=name, values=values, source=ref, overrides=overrides)
+
+
+def _cross_checks(v: dict[str, Any]) -> None:
+    if v["run.substep_s"] > 1.0 / v["run.rate_hz"] + 1e-15:
+        raise ConfigError("run.substep_s", "must not exceed the control period 1 / run.rate_hz")
+    if v["funnel.rho_inf"] > v["funnel.rho0"]:
+        raise ConfigError("funnel.rho_inf", "must not exceed funnel.rho0")
+    # |e(0)| < rho(0) on both sides, with the history policy used at t = 0
+    if v["run.history"] == "peer-initial":
+        qm, qs = v["master.q0"], v["slave.q0"]
+        rho0 = v["funnel.rho0"]
+        for j in range(2):
+            e = qm[j] - qs[j]
+            if abs(e) >= rho0:
+                raise ConfigError(
+                    "master.q0",
+                    f"|e_{j + 1}(0)| = |master.q0[{j}] - slave.q0[{j}]| = {abs(e):.4g} rad is not "
+                    f"inside the funnel rho(0) = funnel.rho0 = {rho0:.4g}",
+                )

@@ -1,0 +1,232 @@
+"""Station: one arm, its controller and its force model, stepped once per control tick.
+
+`Station.step(k, inbox, t_wall_ns)` is the whole per-tick job of a master or slave, offline or
+live: consume the packets that arrived (newest by seq wins; bad, stale, duplicate ones counted
+and dropped), compute the torque, record the tick, build the outgoing packet, integrate the plant
+over the tick, and check for divergence. The live processes and the offline twin call it unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import wire
+from .arm import AnalyticPlant, ArmParams, gravity
+from .control.af35 import AF35
+from .control.base import AdaptiveFuzzy, Controller, PeerState
+from .control.funnel import Funnel
+from .control.fuzzy import FuzzyBasis
+from .control.pd import PD
+from .control.ppc import PPC, AFConsistent
+from .forces import environment_model, operator_model
+
+N_DOF = 2
+ROLES = ("master", "slave")
+PEER = {"master": "slave", "slave": "master"}
+
+# One row of the per-tick trace. e is (10): q_i(t) - q_j(t - T_j) as the controller saw it.
+COLUMNS = (
+    "t", "q1", "q2", "dq1", "dq2", "ddq1", "ddq2", "tau1", "tau2", "ext1", "ext2",
+    "e1", "e2", "rho", "eps1", "eps2", "theta", "W_norm", "clamp1", "clamp2", "peer_t", "safe",
+)
+COL = {name: i for i, name in enumerate(COLUMNS)}
+
+
+def arm_params(v: dict) -> ArmParams:
+    return ArmParams(
+        m1=v["arm.m1"], m2=v["arm.m2"], l1=v["arm.l1"], l2=v["arm.l2"], g=v["arm.g"],
+        viscous=tuple(v["arm.viscous"]), coulomb=tuple(v["arm.coulomb"]),
+        coulomb_model=v["arm.coulomb_model"], coulomb_v0=v["arm.coulomb_v0"],
+        disturbance_gain=v["arm.disturbance_gain"], friction=v["arm.friction"],
+        disturbance=v["arm.disturbance"],
+    )
+
+
+def funnel_of(v: dict) -> Funnel:
+    return Funnel(rho0=v["funnel.rho0"], rho_inf=v["funnel.rho_inf"], decay=v["funnel.decay"],
+                  delta=v["funnel.delta"], clamp_margin=v["funnel.clamp_margin"])
+
+
+def make_controller(role: str, v: dict, arm: ArmParams) -> Controller:
+    """The controller of one side, from the resolved scenario values."""
+    dt = 1.0 / v["run.rate_hz"]
+    f = funnel_of(v)
+    side = "m" if role == "master" else "s"
+    kind = v["controller.kind"]
+    if kind == "pd":
+        return PD(f, dt, v["controller.pd_K"], v["controller.pd_B"], arm)
+    basis = FuzzyBasis(
+        n_inputs=5 * N_DOF, rules=v["controller.rules"], span=v["controller.rule_span"],
+        width_factor=v["controller.rule_width"],
+        scales=[v["controller.scale_ddq"]] * 2 + [v["controller.scale_dq"]] * 2
+        + [v["controller.scale_q"]] * 2 + [v["controller.scale_dq"]] * 2
+        + [v["controller.scale_q"]] * 2,
+    )
+    ad = AdaptiveFuzzy(basis, N_DOF, v["controller.gamma"], v["controller.kappa"], dt)
+    k1, k2 = v[f"controller.k_{side}1"], v[f"controller.k_{side}2"]
+    if kind == "ppc":
+        return PPC(f, dt, k1, k2, ad)
+    if kind == "af_consistent":
+        return AFConsistent(f, dt, k1, k2, ad)
+    return AF35(f, dt, k2, ad)
+
+
+class Station:
+    """A master or slave: plant + controller + force model + the inbox policy."""
+
+    def __init__(self, role: str, values: dict, record: bool = True):
+        if role not in ROLES:
+            raise ValueError(f"role must be master or slave, not {role!r}")
+        self.role = role
+        self.role_id = wire.ROLES[role]
+        self.peer_role_id = wire.ROLES[PEER[role]]
+        self.v = values
+        self.dt = 1.0 / values["run.rate_hz"]
+        self.n_ticks = int(round(values["run.duration_s"] * values["run.rate_hz"]))
+        self.arm = arm_params(values)
+        self.plant = AnalyticPlant(self.arm, values[f"{role}.q0"], values["run.substep_s"])
+        self.ctrl = make_controller(role, values, self.arm)
+        self.ext = (operator_model if role == "master" else environment_model)(values, self.arm)
+        self.tau_max = values["safety.tau_max_nm"]
+        self.q_limit = values["run.q_limit_rad"]
+        self.dq_limit = values["run.dq_limit_rad_s"]
+        self.stop_on_violation = values["run.stop_on_violation"]
+        self.history = values["run.history"]
+        q0p = values[f"{PEER[role]}.q0"]
+        # SPEC §3: before the peer's first packet, its initial state (or our own, by policy)
+        self.peer = PeerState(tuple(q0p), (0.0, 0.0), (0.0, 0.0))
+        self.peer_seq: int | None = None
+        self.peer_t = math.nan
+        self.peer_safe = False
+        self.packets = {"received": 0, "rejected": 0, "stale": 0, "duplicate": 0}
+        self.rejected_reasons: dict[str, int] = {}
+        self.seq = 0
+        self.k = 0
+        self.saturated_ticks = 0
+        self.clamp_ticks = 0
+        self.safe_reason: str | None = None
+        self.safe_since_s: float | None = None
+        self.safe_stops: list[dict] = []
+        self.diverged_at_s: float | None = None
+        self.stopped_reason: str | None = None
+        self.events: list[tuple[float, str]] = []
+        self.trace = np.full((self.n_ticks, len(COLUMNS)), np.nan) if record else None
+        self.rows = 0
+        self._flags = 0
+        self.last_row: tuple = ()
+
+    # ----- inbox ---------------------------------------------------------------------------
+    def receive(self, buf: bytes) -> wire.Packet | None:
+        """Check one packet from the peer and keep it if it is the newest; count the rest."""
+        self.packets["received"] += 1
+        try:
+            p = wire.decode(buf, N_DOF, self.peer_role_id)
+        except wire.BadPacket as exc:
+            self.packets["rejected"] += 1
+            self.rejected_reasons[exc.reason] = self.rejected_reasons.get(exc.reason, 0) + 1
+            return None
+        if self.peer_seq is not None:
+            if p.seq == self.peer_seq:
+                self.packets["duplicate"] += 1
+                return None
+            if p.seq < self.peer_seq:
+                self.packets["stale"] += 1
+                return None
+        self.peer_seq = p.seq
+        self.peer = PeerState(p.q, p.dq, p.ddq)
+        self.peer_t = p.t
+        self.peer_safe = p.safe_stop
+        return p
+
+    # ----- safety --------------------------------------------------------------------------
+    def enter_safe_stop(self, t: float, reason: str) -> None:
+        """Hold with damping and gravity compensation, adaptation frozen; recorded with a reason."""
+        if self.safe_reason is None:
+            self.safe_reason = reason
+            self.safe_since_s = t
+            self.ctrl.frozen = True
+            self.safe_stops.append({"at_s": round(t, 9), "reason": reason})
+            self.events.append((t, f"{self.role}: safe stop ({reason})"))
+
+    def leave_safe_stop(self, t: float) -> None:
+        if self.safe_reason is not None:
+            self.events.append((t, f"{self.role}: resumed after safe stop ({self.safe_reason})"))
+            self.safe_reason = None
+            self.ctrl.frozen = False
+
+    def safe_torque(self, q, dq) -> tuple[float, float]:
+        g = gravity(self.arm, q[0], q[1])
+        b = self.v["safety.hold_damping"]
+        return (g[0] - b * dq[0], g[1] - b * dq[1])
+
+    # ----- the tick ------------------------------------------------------------------------
+    def step(self, k: int, inbox=(), t_wall_ns: int = 0) -> bytes:
+        """One control tick at t = k / rate_hz; returns the packet to send to the peer."""
+        t = k * self.dt
+        self.k = k
+        for buf in inbox:
+            self.receive(buf)
+        pl = self.plant
+        q = (pl.q[0], pl.q[1])
+        dq = (pl.dq[0], pl.dq[1])
+        if self.history == "own" and self.peer_seq is None:
+            self.peer = PeerState(q, dq, (0.0, 0.0))
+        ctrl = self.ctrl
+        tau = ctrl.update(t, q, dq, self.peer)  # always run: e, rho and eps stay defined
+        clamped = ctrl.clamped[0] or ctrl.clamped[1]
+        if clamped:
+            self.clamp_ticks += 1
+            self._flags |= wire.FLAG_VIOLATION
+            if self.stop_on_violation and self.stopped_reason is None:
+                self.stopped_reason = "funnel violation"
+                self.events.append((t, f"{self.role}: funnel violated, run stopped"))
+        if self.safe_reason is not None:
+            tau = self.safe_torque(q, dq)
+        tm = self.tau_max
+        if tm > 0.0 and (abs(tau[0]) > tm or abs(tau[1]) > tm):
+            self.saturated_ticks += 1
+            tau = (min(tm, max(-tm, tau[0])), min(tm, max(-tm, tau[1])))
+        ext = self.ext(t, q[0], q[1], dq[0], dq[1])
+        ddq = pl.accel(t, tau, ext)
+        row = (t, q[0], q[1], dq[0], dq[1], ddq[0], ddq[1], tau[0], tau[1], ext[0], ext[1],
+               ctrl.e[0], ctrl.e[1], ctrl.rho, ctrl.eps[0], ctrl.eps[1], ctrl.theta, ctrl.W_norm,
+               float(ctrl.clamped[0]), float(ctrl.clamped[1]), self.peer_t,
+               float(self.safe_reason is not None))
+        self.last_row = row
+        if self.trace is not None and self.rows < self.n_ticks:
+            self.trace[self.rows] = row
+            self.rows += 1
+        flags = self._flags | (wire.FLAG_SAFE_STOP if self.safe_reason is not None else 0)
+        self._flags = 0
+        pkt = wire.encode(self.role_id, flags, self.seq, t, t_wall_ns, q, dq, ddq, tau)
+        self.seq += 1
+        pl.advance(t, self.dt, tau, self.ext)
+        self._check_divergence(t + self.dt)
+        return pkt
+
+    def _check_divergence(self, t: float) -> None:
+        if self.diverged_at_s is not None:
+            return
+        vals = (*self.plant.q, *self.plant.dq)
+        reason = None
+        if not all(math.isfinite(x) for x in vals):
+            reason = "non-finite state"
+        elif max(abs(vals[0]), abs(vals[1])) > self.q_limit:
+            reason = f"|q| > {self.q_limit} rad"
+        elif max(abs(vals[2]), abs(vals[3])) > self.dq_limit:
+            reason = f"|dq| > {self.dq_limit} rad/s"
+        if reason is not None:
+            self.diverged_at_s = t
+            self.stopped_reason = f"diverged: {reason}"
+            self.events.append((t, f"{self.role}: diverged ({reason}), arm brought to a stop"))
+            self.enter_safe_stop(t, "diverged")
+
+    @property
+    def stopped(self) -> bool:
+        return self.stopped_reason is not None
+
+    def recorded(self) -> np.ndarray:
+        """The trace rows filled so far."""
+        return self.trace[: self.rows] if self.trace is not None else np.empty((0, len(COLUMNS)))

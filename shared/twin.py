@@ -1,0 +1,95 @@
+"""The offline twin: both stations and both channel models stepped in virtual time.
+
+Same Station.step and same Channel as the live processes; only the clock differs. Packets sent at
+tick k enter the channel at t_k and are handed to the peer at the first tick whose time is at or
+past their due time, so a zero delay means one tick of latency, as between two live processes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from .channel import Channel
+from .profiles import direction_spec, nominal_delay_s
+from .scenario import Scenario
+from .station import COLUMNS, Station
+
+
+def make_channels(values: dict) -> dict[str, Channel]:
+    seed = values["run.seed"]
+    return {d: Channel(direction_spec(values, d), seed=seed * 2 + i)
+            for i, d in enumerate(("m2s", "s2m"))}
+
+
+class TwinRun:
+    """One offline run; `run()` returns the summary dict. `on_tick(k, master, slave)` is optional."""
+
+    def __init__(self, scenario: Scenario, record: bool = True):
+        self.scenario = scenario
+        v = scenario.values
+        self.master = Station("master", v, record=record)
+        self.slave = Station("slave", v, record=record)
+        self.channels = make_channels(v)
+        self.wall_s = 0.0
+
+    def run(self, on_tick=None) -> dict:
+        m, s = self.master, self.slave
+        m2s, s2m = self.channels["m2s"], self.channels["s2m"]
+        dt = m.dt
+        t0 = time.perf_counter()
+        for k in range(m.n_ticks):
+            t = k * dt
+            pm = m.step(k, s2m.pop_due(t))
+            ps = s.step(k, m2s.pop_due(t))
+            m2s.send(t, pm)
+            s2m.send(t, ps)
+            if on_tick is not None:
+                on_tick(k, m, s)
+            if m.stopped or s.stopped:
+                break
+        self.wall_s = time.perf_counter() - t0
+        return self.summary()
+
+    def summary(self) -> dict:
+        v = self.scenario.values
+        out = metrics.summary(self.scenario, {"master": self.master, "slave": self.slave},
+                              {d: nominal_delay_s(v, d) for d in ("m2s", "s2m")})
+        out["network"] = {d: dict(c.stats) for d, c in self.channels.items()}
+        out["events"] = [{"t_s": round(t, 9), "text": txt}
+                         for t, txt in sorted(self.master.events + self.slave.events)]
+        return out
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary file beside `path`, then rename: never a half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: Path, obj) -> None:
+    write_atomic(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+
+
+def write_trace(path: Path, run: TwinRun) -> None:
+    """trace.npz: `columns` (names), `master` and `slave` (ticks x columns), `scenario` (JSON)."""
+    import io
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, columns=np.array(COLUMNS), master=run.master.recorded(),
+                        slave=run.slave.recorded(),
+                        scenario=np.array(run.scenario.canonical_json()))
+    write_atomic(path, buf.getvalue())

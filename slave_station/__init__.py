@@ -1,0 +1,1 @@
+"""slave_station process shell (see its issue)."""

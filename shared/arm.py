@@ -151,20 +151,79 @@ class AnalyticPlant:
         dq1, dq2 = self.dq
         return acceleration(self.p, t, q1, q2, dq1, dq2, tau[0] + ext[0], tau[1] + ext[1])
 
-    def advance(self, t: float, dt: float, tau, ext_fn) -> None:
+    def advance(self, t: float, dt: float, tau, ext_fn):
+        """Integrate over [t, t + dt]: `acceleration` inlined (the hot loop of the emulator).
+
+        Returns (ddq(t), ext(t)): the acceleration and the external torque at the tick's start,
+        which the first sub-step computes anyway.
+        """
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n
         p = self.p
+        alpha, beta, dm = p.alpha, p.beta, p.delta_m
+        ga = (p.m1 + p.m2) * p.g * p.l1
+        gb = p.m2 * p.g * p.l2
+        fric = p.friction
+        smooth = p.coulomb_model == "smooth"
+        fv1, fv2 = p.viscous
+        fc1, fc2 = p.coulomb
+        iv0 = 1.0 / p.coulomb_v0
+        dg = p.disturbance_gain if p.disturbance else 0.0
+        cos, sin, tanh = math.cos, math.sin, math.tanh
         q1, q2 = self.q
         dq1, dq2 = self.dq
         t1, t2 = tau
         for i in range(n):
             ts = t + i * h
             e1, e2 = ext_fn(ts, q1, q2, dq1, dq2)
-            a1, a2 = acceleration(p, ts, q1, q2, dq1, dq2, t1 + e1, t2 + e2)
+            c2 = cos(q2)
+            bs2 = beta * sin(q2)
+            m11 = alpha + 2.0 * beta * c2
+            m12 = dm + beta * c2
+            c12 = cos(q1 + q2)
+            g2 = gb * c12
+            r1 = t1 + e1 + bs2 * (dq2 * dq1 + (dq1 + dq2) * dq2) - ga * cos(q1) - g2
+            r2 = t2 + e2 - bs2 * dq1 * dq1 - g2
+            if fric:
+                if smooth:
+                    r1 -= fv1 * dq1 + fc1 * tanh(dq1 * iv0)
+                    r2 -= fv2 * dq2 + fc2 * tanh(dq2 * iv0)
+                else:
+                    r1 -= fv1 * dq1 + (fc1 if dq1 > 0.0 else (-fc1 if dq1 < 0.0 else 0.0))
+                    r2 -= fv2 * dq2 + (fc2 if dq2 > 0.0 else (-fc2 if dq2 < 0.0 else 0.0))
+            if dg:
+                k = dg * sin(ts)
+                r1 -= k * q1 * dq1
+                r2 -= k * q2 * dq2
+            det = m11 * dm - m12 * m12
+            a1 = (dm * r1 - m12 * r2) / det
+            a2 = (m11 * r2 - m12 * r1) / det
+            if i == 0:
+                first = ((a1, a2), (e1, e2))
             dq1 += h * a1
             dq2 += h * a2
             q1 += h * dq1
             q2 += h * dq2
         self.q = [q1, q2]
         self.dq = [dq1, dq2]
+        return first
+
+    def advance_reference(self, t: float, dt: float, tau, ext_fn):
+        """The same integration written with `acceleration` (slow; the fast path is tested on it)."""
+        n = max(1, math.ceil(dt / self.substep_s - 1e-9))
+        h = dt / n
+        q1, q2 = self.q
+        dq1, dq2 = self.dq
+        for i in range(n):
+            ts = t + i * h
+            e1, e2 = ext_fn(ts, q1, q2, dq1, dq2)
+            a1, a2 = acceleration(self.p, ts, q1, q2, dq1, dq2, tau[0] + e1, tau[1] + e2)
+            if i == 0:
+                first = ((a1, a2), (e1, e2))
+            dq1 += h * a1
+            dq2 += h * a2
+            q1 += h * dq1
+            q2 += h * dq2
+        self.q = [q1, q2]
+        self.dq = [dq1, dq2]
+        return first

@@ -53,7 +53,6 @@ def cmd_sim(args) -> int:
     out = Path(args.out)
     run = twin.TwinRun(sc)
     summ = run.run()
-    summ["wall_s"] = round(run.wall_s, 3)
     twin.write_trace(out / "trace.npz", run)
     twin.write_json(out / "summary.json", summ)
     print(format_summary(summ))

@@ -2,8 +2,8 @@
 
 `Station.step(k, inbox, t_wall_ns)` is the whole per-tick job of a master or slave, offline or
 live: consume the packets that arrived (newest by seq wins; bad, stale, duplicate ones counted
-and dropped), compute the torque, record the tick, build the outgoing packet, integrate the plant
-over the tick, and check for divergence. The live processes and the offline twin call it unchanged.
+and dropped), compute the torque, integrate the plant over the tick, record the tick, build the
+outgoing packet (state at the tick's start), and check for divergence. The live processes and the offline twin call it unchanged.
 """
 
 from __future__ import annotations
@@ -188,8 +188,7 @@ class Station:
         if tm > 0.0 and (abs(tau[0]) > tm or abs(tau[1]) > tm):
             self.saturated_ticks += 1
             tau = (min(tm, max(-tm, tau[0])), min(tm, max(-tm, tau[1])))
-        ext = self.ext(t, q[0], q[1], dq[0], dq[1])
-        ddq = pl.accel(t, tau, ext)
+        ddq, ext = pl.advance(t, self.dt, tau, self.ext)  # ddq(t), ext(t): first sub-step
         row = (t, q[0], q[1], dq[0], dq[1], ddq[0], ddq[1], tau[0], tau[1], ext[0], ext[1],
                ctrl.e[0], ctrl.e[1], ctrl.rho, ctrl.eps[0], ctrl.eps[1], ctrl.theta, ctrl.W_norm,
                float(ctrl.clamped[0]), float(ctrl.clamped[1]), self.peer_t,
@@ -202,26 +201,28 @@ class Station:
         self._flags = 0
         pkt = wire.encode(self.role_id, flags, self.seq, t, t_wall_ns, q, dq, ddq, tau)
         self.seq += 1
-        pl.advance(t, self.dt, tau, self.ext)
         self._check_divergence(t + self.dt)
         return pkt
 
     def _check_divergence(self, t: float) -> None:
         if self.diverged_at_s is not None:
             return
-        vals = (*self.plant.q, *self.plant.dq)
-        reason = None
-        if not all(math.isfinite(x) for x in vals):
+        q1, q2 = self.plant.q
+        d1, d2 = self.plant.dq
+        ql, dl = self.q_limit, self.dq_limit
+        # the comparisons are False for NaN, so a non-finite state falls through to the check
+        if -ql <= q1 <= ql and -ql <= q2 <= ql and -dl <= d1 <= dl and -dl <= d2 <= dl:
+            return
+        if not all(math.isfinite(x) for x in (q1, q2, d1, d2)):
             reason = "non-finite state"
-        elif max(abs(vals[0]), abs(vals[1])) > self.q_limit:
-            reason = f"|q| > {self.q_limit} rad"
-        elif max(abs(vals[2]), abs(vals[3])) > self.dq_limit:
-            reason = f"|dq| > {self.dq_limit} rad/s"
-        if reason is not None:
-            self.diverged_at_s = t
-            self.stopped_reason = f"diverged: {reason}"
-            self.events.append((t, f"{self.role}: diverged ({reason}), arm brought to a stop"))
-            self.enter_safe_stop(t, "diverged")
+        elif max(abs(q1), abs(q2)) > ql:
+            reason = f"|q| > {ql} rad"
+        else:
+            reason = f"|dq| > {dl} rad/s"
+        self.diverged_at_s = t
+        self.stopped_reason = f"diverged: {reason}"
+        self.events.append((t, f"{self.role}: diverged ({reason}), arm brought to a stop"))
+        self.enter_safe_stop(t, "diverged")
 
     @property
     def stopped(self) -> bool:

@@ -85,7 +85,8 @@ def decode(buf: bytes, n: int, role: int | None = None) -> Packet:
     if r not in ROLE_NAMES or (role is not None and r != role):
         raise BadPacket("role")
     body = _body(n).unpack_from(buf, HEADER.size)
-    if not math.isfinite(t) or not all(math.isfinite(x) for x in body):
+    # NaN and inf propagate through a sum (finite values that overflow it are absurd anyway)
+    if not math.isfinite(t + sum(body)):
         raise BadPacket("non-finite")
     return Packet(r, flags, seq, t, t_wall_ns, body[0:n], body[n:2 * n], body[2 * n:3 * n],
                   body[3 * n:4 * n])

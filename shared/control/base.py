@@ -5,8 +5,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from .funnel import Funnel
 from .fuzzy import FuzzyBasis
 
@@ -62,7 +60,7 @@ class AdaptiveFuzzy:
 
     def __init__(self, basis: FuzzyBasis, n: int, gamma: float, kappa: float, dt: float):
         self.basis = basis
-        self.W = np.zeros((basis.rules, n))  # W(0) = 0
+        self.W = [[0.0] * n for _ in range(basis.rules)]  # W(0) = 0, l x n
         self.theta = 0.0  # theta(0) = 0
         self.gamma = gamma
         self.kappa = kappa
@@ -70,16 +68,25 @@ class AdaptiveFuzzy:
 
     def terms(self, t: float, Z, s1: float, s2: float, frozen: bool):
         """(W^T phi, robust term) at t, then one explicit Euler step of (13), (14)."""
-        phi = self.basis(Z)
-        wphi = phi @ self.W
+        phi = self.basis.phi(Z)
+        W = self.W
+        w1 = w2 = 0.0
+        for pk, wk in zip(phi, W):
+            w1 += pk * wk[0]
+            w2 += pk * wk[1]
         ns = math.hypot(s1, s2)
         den = ns + math.exp(-self.kappa * t)
-        rob = (s1 / den * self.theta, s2 / den * self.theta)
+        th = self.theta
+        rob = (s1 / den * th, s2 / den * th)
         if not frozen:
-            self.W -= (self.dt * self.gamma) * np.outer(phi, (s1, s2))  # (13)
-            self.theta += self.dt * ns * ns / den  # (14)
-        return (float(wphi[0]), float(wphi[1])), rob
+            g = self.dt * self.gamma
+            a1, a2 = g * s1, g * s2
+            for pk, wk in zip(phi, W):  # (13): dW/dt = -Gamma phi s^T
+                wk[0] -= pk * a1
+                wk[1] -= pk * a2
+            self.theta = th + self.dt * ns * ns / den  # (14)
+        return (w1, w2), rob
 
     @property
     def W_norm(self) -> float:
-        return float(np.linalg.norm(self.W))
+        return math.sqrt(sum(w * w for row in self.W for w in row))

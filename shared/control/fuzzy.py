@@ -11,6 +11,8 @@ Defaults: l = 7 rules, centres evenly spaced on [-1, 1], width = the spacing (1/
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -28,6 +30,23 @@ class FuzzyBasis:
         if s.shape != (n_inputs,) or np.any(s <= 0):
             raise ValueError(f"fuzzy input scales must be {n_inputs} positive numbers")
         self.inv_scales = 1.0 / s
+        self._inv = [float(x) for x in self.inv_scales]
+        self._c = [float(c) for c in self.centres]
+        self._iw2 = 1.0 / (self.width * self.width)
+
+    def phi(self, Z) -> list[float]:
+        """phi(Z) as a list of floats (pure Python: faster than numpy for l ~ 7, 10 inputs)."""
+        z = [zi * s for zi, s in zip(Z, self._inv)]
+        sz = sum(z)
+        szz = sum(zi * zi for zi in z)
+        ni = len(z)
+        # sum_i (z_i - c)^2 = szz - 2 c sz + n c^2
+        logmu = [-(szz - 2.0 * c * sz + ni * c * c) * self._iw2 for c in self._c]
+        top = max(logmu)
+        exp = math.exp
+        mu = [exp(x - top) for x in logmu]
+        tot = sum(mu)
+        return [m / tot for m in mu]
 
     def __call__(self, Z) -> np.ndarray:
         z = np.asarray(Z, dtype=float) * self.inv_scales

@@ -1,0 +1,128 @@
+"""The paper's 2-link arm (SPEC §1): M, C, G and the integrator."""
+
+import math
+
+import numpy as np
+import pytest
+
+from shared.arm import (
+    AnalyticPlant,
+    ArmParams,
+    acceleration,
+    coriolis_matrix,
+    forward_kinematics,
+    gravity,
+    jacobian,
+    kinetic_energy,
+    mass_matrix,
+    potential_energy,
+)
+from shared.forces import damping, no_force
+
+P = ArmParams()
+rng = np.random.default_rng(1)
+
+
+def M_np(q2):
+    m11, m12, m22 = mass_matrix(P, q2)
+    return np.array([[m11, m12], [m12, m22]])
+
+
+def test_mass_matrix_numbers_match_spec():
+    for q2 in (0.0, 0.7, 2.0):
+        c2 = math.cos(q2)
+        assert np.allclose(M_np(q2), [[0.75 + 0.5 * c2, 0.25 + 0.25 * c2], [0.25 + 0.25 * c2, 0.25]])
+    assert np.allclose(np.linalg.eigvalsh(M_np(0.0)), [0.0429, 1.4571], atol=1e-4)
+
+
+def test_M_symmetric_positive_definite_over_random_q():
+    for q2 in rng.uniform(-math.pi, math.pi, 500):
+        M = M_np(q2)
+        assert M[0, 1] == M[1, 0]
+        assert np.linalg.eigvalsh(M).min() > 0.04
+
+
+def test_dM_minus_2C_is_skew_symmetric():
+    h = 1e-6
+    for _ in range(200):
+        q = rng.uniform(-math.pi, math.pi, 2)
+        dq = rng.uniform(-3, 3, 2)
+        dM = (M_np(q[1] + h * dq[1]) - M_np(q[1] - h * dq[1])) / (2 * h)  # dM/dt along dq
+        C = np.array(coriolis_matrix(P, q[1], dq[0], dq[1]))
+        N = dM - 2 * C
+        assert np.allclose(N, -N.T, atol=1e-7), N
+
+
+def test_G_is_the_gradient_of_the_potential_energy():
+    h = 1e-6
+    for _ in range(200):
+        q1, q2 = rng.uniform(-math.pi, math.pi, 2)
+        g_num = ((potential_energy(P, q1 + h, q2) - potential_energy(P, q1 - h, q2)) / (2 * h),
+                 (potential_energy(P, q1, q2 + h) - potential_energy(P, q1, q2 - h)) / (2 * h))
+        assert np.allclose(gravity(P, q1, q2), g_num, atol=1e-7)
+    assert np.allclose(gravity(P, 0.0, 0.0), [9.81 + 4.905, 4.905])
+
+
+def test_jacobian_is_the_derivative_of_the_tip_position():
+    h = 1e-7
+    q1, q2 = 0.4, -0.9
+    tip = lambda a, b: np.array(forward_kinematics(P, a, b)[1])  # noqa: E731
+    J_num = np.column_stack([(tip(q1 + h, q2) - tip(q1 - h, q2)) / (2 * h),
+                             (tip(q1, q2 + h) - tip(q1, q2 - h)) / (2 * h)])
+    assert np.allclose(np.array(jacobian(P, q1, q2)), J_num, atol=1e-7)
+
+
+def energy_drift(substep_s: float) -> float:
+    p = ArmParams(friction=False, disturbance=False)
+    a = AnalyticPlant(p, [0.3, 0.5], substep_s=substep_s)
+    E0 = potential_energy(p, *a.q)
+    worst = 0.0
+    for k in range(2000):  # 2 s of free swinging under gravity, no torque
+        a.advance(k * 1e-3, 1e-3, (0.0, 0.0), no_force)
+        E = kinetic_energy(p, a.q[1], *a.dq) + potential_energy(p, *a.q)
+        worst = max(worst, abs(E - E0))
+    return worst
+
+
+def test_energy_is_conserved_without_friction_and_halving_the_step_shrinks_the_drift():
+    d1 = energy_drift(1e-4)
+    d2 = energy_drift(5e-5)
+    # stated tolerance: 0.05 J over 2 s at 0.1 ms (the swing exchanges ~6 J of energy)
+    assert d1 < 0.05
+    assert d2 < 0.6 * d1  # first-order method: the drift roughly halves
+
+
+def test_halving_the_step_changes_the_trajectory_little():
+    def final(h):
+        a = AnalyticPlant(P, [0.3, 0.5], substep_s=h)
+        ext = damping([10, 10])
+        for k in range(2000):
+            a.advance(k * 1e-3, 1e-3, (2.0, -1.0), ext)
+        return np.array(a.q)
+
+    assert np.max(np.abs(final(1e-4) - final(5e-5))) < 2e-3
+
+
+def test_fast_integrator_equals_the_reference_written_with_acceleration():
+    a = AnalyticPlant(P, [0.3, 0.5])
+    b = AnalyticPlant(P, [0.3, 0.5])
+    a.dq = [0.4, -0.7]
+    b.dq = [0.4, -0.7]
+    ext = damping([10, 10])
+    for k in range(500):
+        ra = a.advance(k * 1e-3, 1e-3, (1.0, -2.0), ext)
+        rb = b.advance_reference(k * 1e-3, 1e-3, (1.0, -2.0), ext)
+        assert np.allclose(ra, rb, rtol=1e-12, atol=1e-12)
+    assert np.allclose(a.q + a.dq, b.q + b.dq, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["exact", "smooth"])
+def test_friction_models_oppose_motion(model):
+    p = ArmParams(coulomb_model=model, disturbance=False)
+    a1, a2 = acceleration(p, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0)
+    b1, b2 = acceleration(ArmParams(friction=False, disturbance=False), 0.0, 0.0, 0.0, 1.0, 1.0,
+                          0.0, 0.0)
+    # friction torque [3 + 5, 4 + 4] at dq = [1, 1] opposes the motion: M (a - b) = -f
+    f = -M_np(0.0) @ (np.array([a1, a2]) - np.array([b1, b2]))
+    expected = [8.0, 8.0] if model == "exact" else [3 + 5 * math.tanh(100), 4 + 4 * math.tanh(100)]
+    assert np.allclose(f, expected)

@@ -1,0 +1,52 @@
+"""Station inbox policy and divergence detection (ARCHITECTURE §2)."""
+
+import math
+
+from shared import scenario, wire
+from shared.station import COL, Station
+
+
+def slave_packet(seq, q=(0.3, 0.3), t=0.0):
+    return wire.encode(1, 0, seq, t, 0, q, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+
+
+def test_newest_packet_by_seq_wins_and_the_rest_is_counted():
+    v = scenario.load("paper-damping").values
+    st = Station("master", v)
+    st.step(0, [slave_packet(5, (0.5, 0.5)), slave_packet(3), slave_packet(5), b"junk",
+                slave_packet(6, (0.4, 0.4))])
+    assert st.peer.q == (0.4, 0.4)
+    assert st.packets == {"received": 5, "rejected": 1, "stale": 1, "duplicate": 1}
+    assert st.rejected_reasons == {"length": 1}
+    st.step(1, [slave_packet(6), slave_packet(2)])
+    assert st.packets["duplicate"] == 2 and st.packets["stale"] == 2
+    assert st.peer.q == (0.4, 0.4)
+
+
+def test_before_the_first_packet_the_peer_is_at_its_scenario_initial_state():
+    v = scenario.load("paper-damping").values
+    st = Station("slave", v)
+    st.step(0, [])
+    row = st.recorded()[0]
+    assert row[COL["e1"]] == v["slave.q0"][0] - v["master.q0"][0]
+    assert math.isnan(row[COL["peer_t"]])
+
+
+def test_history_policy_own_starts_with_zero_error():
+    v = scenario.load("paper-damping", ["run.history=own"]).values
+    st = Station("slave", v)
+    st.step(0, [])
+    assert st.recorded()[0][COL["e1"]] == 0.0
+
+
+def test_divergence_is_detected_and_the_station_stops():
+    v = scenario.load("paper-damping", ["run.q_limit_rad=0.5"]).values
+    st = Station("master", v)
+    st.plant.dq = [50.0, 0.0]
+    for k in range(50):
+        st.step(k, [])
+        if st.stopped:
+            break
+    assert st.diverged_at_s is not None and st.diverged_at_s > 0
+    assert "diverged" in st.stopped_reason
+    assert st.safe_stops and st.safe_stops[0]["reason"] == "diverged"

@@ -1,0 +1,205 @@
+"""Zenoh glue shared by the stations and netem: flags, configuration, key expressions, publishers.
+
+Everything here follows the measured facts of the team's NOTES.md (Zenoh 1.10): peers must not
+find each other behind netem's back (multicast scouting and gossip off, explicit endpoints), the
+1 kHz stream uses a REAL_TIME / DROP / BEST_EFFORT / express publisher with a 16-slot real-time
+transmit queue, publishers are warmed up before the loop, and a subscriber polled by a fixed-rate
+loop sits on a `RingChannel` drained with `try_recv()`, never blocking.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from pathlib import Path
+
+import zenoh
+
+from .schema import ConfigError
+
+MODES = ("peer", "client", "router")
+TRANSPORTS = ("udp", "tcp")
+REAL_TIME_QUEUE = 16  # transport/link/tx/queue/size/real_time: 0 lost under CPU load (NOTES.md)
+LEASE_MS = 1000  # transport/link/tx/lease: liveliness loss seen in ~0.75 s over UDP (NOTES.md)
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    """Add the Zenoh flags every process of ours takes (as zenoh-python's examples do).
+
+    --mode {peer,client,router} (default peer), --listen ENDPOINT and --connect ENDPOINT
+    (repeatable), --zenoh-config FILE (JSON5), --transport {udp,tcp} (default udp: the protocol
+    given to endpoints written as bare HOST:PORT). `--session` is not added here.
+    """
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", choices=MODES, default="peer", help="Zenoh mode (default: peer)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. udp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. udp/192.168.1.2:7447 (repeatable)")
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 configuration file; the flags above are applied on top")
+    g.add_argument("--transport", choices=TRANSPORTS, default="udp",
+                   help="protocol for endpoints given as bare HOST:PORT (default: udp)")
+
+
+def endpoint(transport: str, host: str, port: int) -> str:
+    """A Zenoh locator: `endpoint("udp", "127.0.0.1", 7447)` -> "udp/127.0.0.1:7447"."""
+    if ":" in host and not host.startswith("["):
+        host = f"[{host}]"  # IPv6 literal
+    return f"{transport}/{host}:{port}"
+
+
+def normalize_endpoint(ep: str, transport: str = "udp") -> str:
+    """"HOST:PORT" -> "<transport>/HOST:PORT"; an endpoint with a protocol is returned as is."""
+    ep = ep.strip()
+    if not ep:
+        raise ConfigError("--listen/--connect", "empty endpoint")
+    return ep if "/" in ep else f"{transport}/{ep}"
+
+
+def free_port(transport: str = "udp", host: str = "127.0.0.1") -> int:
+    """A port the OS says is free right now on `host` for `transport` (for tests and the demo)."""
+    kind = socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def _insert(conf: zenoh.Config, key: str, value) -> None:
+    conf.insert_json5(key, json.dumps(value))
+
+
+def _is_set(conf: zenoh.Config, key: str) -> bool:
+    try:
+        return json.loads(conf.get_json(key)) is not None
+    except Exception:  # noqa: BLE001 - an unknown key is "not set"
+        return False
+
+
+def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
+    """The zenoh.Config for a process, from its flags (see `add_zenoh_args`).
+
+    Start from `--zenoh-config FILE` if given (else Zenoh's defaults); then, unless the file sets
+    them: multicast scouting off, gossip off, `transport/link/tx/queue/size/real_time` = 16 and
+    `transport/link/tx/lease` = 1000 ms. `--mode` is applied when given on the command line or when
+    the file has none; `--listen`/`--connect` endpoints replace the file's lists when given
+    (bare HOST:PORT gets the `--transport` protocol). Raises ConfigError on a bad file or endpoint.
+    """
+    path = getattr(args, "zenoh_config", None)
+    if path:
+        if not Path(path).is_file():
+            raise ConfigError("--zenoh-config", f"file not found: {path}")
+        try:
+            conf = zenoh.Config.from_file(path)
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
+            raise ConfigError("--zenoh-config", f"{path}: {exc}") from None
+    else:
+        conf = zenoh.Config()
+    transport = getattr(args, "transport", "udp") or "udp"
+    try:
+        mode = getattr(args, "mode", None)
+        if mode and (not path or not _is_set(conf, "mode") or mode != "peer"):
+            _insert(conf, "mode", mode)
+        for key in ("scouting/multicast/enabled", "scouting/gossip/enabled"):
+            if not _is_set(conf, key):
+                _insert(conf, key, False)
+        if not path or json.loads(conf.get_json("transport/link/tx/queue/size"))["real_time"] == 2:
+            _insert(conf, "transport/link/tx/queue/size/real_time", REAL_TIME_QUEUE)
+        if not path or json.loads(conf.get_json("transport/link/tx/lease")) == 10000:
+            _insert(conf, "transport/link/tx/lease", LEASE_MS)
+        listen = [normalize_endpoint(e, transport) for e in getattr(args, "listen", []) or []]
+        connect = [normalize_endpoint(e, transport) for e in getattr(args, "connect", []) or []]
+        if listen:
+            _insert(conf, "listen/endpoints", listen)
+        if connect:
+            _insert(conf, "connect/endpoints", connect)
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError("zenoh", f"bad configuration: {exc}") from None
+    return conf
+
+
+def state_key(session: str, role: str, direction: str) -> str:
+    """'teleop/<session>/<role>/<direction>/state' (ARCHITECTURE §3); direction is 'tx' or 'rx'.
+
+    A station publishes on its own `tx` key; it reads its peer's packets on its own `rx` key when
+    netem relays, or on the peer's `tx` key in direct mode.
+    """
+    if role not in ("master", "slave"):
+        raise ValueError(f"role must be 'master' or 'slave', got {role!r}")
+    if direction not in ("tx", "rx"):
+        raise ValueError(f"direction must be 'tx' or 'rx', got {direction!r}")
+    return f"teleop/{session}/{role}/{direction}/state"
+
+
+def stats_key(session: str) -> str:
+    """'teleop/<session>/netem/stats': netem's per-direction counters, JSON at ~10 Hz."""
+    return f"teleop/{session}/netem/stats"
+
+
+def declare_state_publisher(zsession: zenoh.Session, key: str, warm: bool = True) -> zenoh.Publisher:
+    """A publisher for the 1 kHz state stream: priority REAL_TIME, congestion control DROP
+    (never BLOCK in a control loop: put() stalled for seconds), reliability BEST_EFFORT, express.
+
+    With `warm=True` it is warmed up (see `warm_up`) before being returned.
+    """
+    pub = zsession.declare_publisher(
+        key,
+        priority=zenoh.Priority.REAL_TIME,
+        congestion_control=zenoh.CongestionControl.DROP,
+        reliability=zenoh.Reliability.BEST_EFFORT,
+        express=True,
+    )
+    if warm:
+        warm_up(pub)
+    return pub
+
+
+def warm_up(pub: zenoh.Publisher, payload: bytes = b"") -> None:
+    """Make the first, slow `put` of a new publisher before the loop starts.
+
+    The default payload is empty: any receiver of ours rejects (and counts) a zero-length packet,
+    and netem relays it as opaque bytes. Pass a valid packet instead to avoid the count.
+    """
+    pub.put(payload)
+
+
+class RingInbox:
+    """A subscriber on a `RingChannel(capacity)`: `drain()` once per tick, never blocking.
+
+    Keeps at most the `capacity` newest samples between two drains (older ones are dropped by
+    Zenoh, which never stalls the session's receive path as a full FifoChannel does). Close it
+    (or the session) before exiting.
+    """
+
+    def __init__(self, zsession: zenoh.Session, key: str, capacity: int = 64):
+        self.key = key
+        self.capacity = capacity
+        self._sub = zsession.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+    def drain(self) -> list[bytes]:
+        """Every payload received since the last call, oldest first (at most `capacity`)."""
+        out: list[bytes] = []
+        try_recv = self._sub.try_recv
+        while True:
+            s = try_recv()
+            if s is None:
+                return out
+            out.append(s.payload.to_bytes())
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent)."""
+        sub, self._sub = self._sub, None
+        if sub is not None:
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 - already gone with its session
+                pass
+
+    def __enter__(self) -> "RingInbox":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,149 @@
+"""`teleop demo`: netem, slave and master as three processes on this machine (loopback, no router).
+
+netem listens on free loopback ports (peer mode); the stations connect to it in client mode, so
+everything between them, state and handshake alike, goes through netem. The demo waits for the
+stations to finish, stops netem with SIGINT (then kills what is left, by process group), and
+collects DIR/master/summary.json, DIR/slave/summary.json and DIR/netem/stats.json.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from . import bus, scenario
+from .cli import format_summary
+from .schema import ConfigError
+
+
+def _spawn(cmd: list[str], log: Path) -> subprocess.Popen:
+    log.parent.mkdir(parents=True, exist_ok=True)
+    f = open(log, "wb")
+    try:
+        return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    finally:
+        f.close()
+
+
+def _stop(p: subprocess.Popen, grace_s: float = 5.0) -> int | None:
+    """SIGINT, wait, then SIGKILL the whole process group; returns the exit status."""
+    if p.poll() is None:
+        try:
+            os.killpg(p.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            pass
+    if p.poll() is None:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait(5)
+    return p.returncode
+
+
+def run_demo(args) -> int:
+    sets = list(args.sets)
+    if args.duration is not None:
+        sets.append(f"run.duration_s={args.duration}")
+    try:
+        sc = scenario.load(args.scenario, sets)  # fail early, before anything starts
+    except ConfigError as exc:
+        print(f"teleop: config error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    session = args.session or f"demo-{os.getpid()}"
+    transport = args.transport
+    port = bus.free_port(transport)
+    ep = bus.endpoint(transport, "127.0.0.1", port)
+    py = sys.executable
+    common = [args.scenario, "--session", session]
+    for s in sets:
+        common += ["--set", s]
+    rerun = list(getattr(args, "rerun_passthrough", []) or [])
+    procs: dict[str, subprocess.Popen] = {}
+    if args.direct:
+        procs["slave"] = _spawn([py, "-m", "slave_station", *common, "--direct", "--mode", "peer",
+                                 "--listen", ep, "--out", str(out / "slave"), *rerun],
+                                out / "slave" / "log.txt")
+        time.sleep(0.3)
+        procs["master"] = _spawn([py, "-m", "master_station", *common, "--direct", "--mode",
+                                  "peer", "--connect", ep, "--out", str(out / "master"), *rerun],
+                                 out / "master" / "log.txt")
+    else:
+        procs["netem"] = _spawn([py, "-m", "netem", *common, "--mode", "peer", "--listen", ep,
+                                 "--stats-out", str(out / "netem" / "stats.json"), *rerun],
+                                out / "netem" / "log.txt")
+        for role in ("slave", "master"):
+            procs[role] = _spawn([py, "-m", f"{role}_station", *common, "--mode", "client",
+                                  "--connect", ep, "--out", str(out / role), *rerun],
+                                 out / role / "log.txt")
+    print(f"teleop demo: session {session!r}, {sc.name}, {sc['run.duration_s']:g} s, "
+          f"{'direct' if args.direct else 'through netem'} over {transport} {ep}; "
+          f"logs in {out}/<process>/log.txt", file=sys.stderr)
+    limit = time.monotonic() + sc["run.duration_s"] + sc["live.start_timeout_s"] + 30.0
+    status: dict[str, int | None] = {}
+    failed = False
+    try:
+        while time.monotonic() < limit:
+            for role in ("master", "slave"):
+                rc = procs[role].poll()
+                if rc is not None and role not in status:
+                    status[role] = rc
+                    failed |= rc != 0
+            if failed or len(status) == 2:
+                break
+            if "netem" in procs and procs["netem"].poll() is not None:
+                failed = True
+                break
+            time.sleep(0.05)
+        else:
+            failed = True
+            print("teleop demo: the stations did not finish in time", file=sys.stderr)
+    finally:
+        for role in ("master", "slave", "netem"):
+            if role in procs:
+                rc = _stop(procs[role])
+                status.setdefault(role, rc)
+    if "netem" in procs and status.get("netem") not in (0, -signal.SIGINT, 130):
+        failed = True
+    report = {"session": session, "exit_status": status, "endpoint": ep}
+    for role in ("master", "slave"):
+        f = out / role / "summary.json"
+        if f.is_file():
+            s = json.loads(f.read_text())
+            report[role] = s
+            print(format_summary(s))
+            live = s.get("live", {})
+            lat = live.get("tick_lateness_s", {})
+            print(f"  {role:6}  live: lateness p50 {_ms(lat.get('p50'))} p99 {_ms(lat.get('p99'))}"
+                  f" max {_ms(lat.get('max'))}, overruns {live.get('overrun_fraction', 0) * 100:.2f}"
+                  f" %, packets {live.get('packets')}, safe stops {live.get('safe_stops')}")
+        else:
+            failed = True
+            print(f"teleop demo: no summary from the {role} (see {out / role / 'log.txt'})",
+                  file=sys.stderr)
+    nf = out / "netem" / "stats.json"
+    if nf.is_file():
+        report["netem"] = json.loads(nf.read_text())
+    print(f"teleop demo: exit status {status}; summaries in {out}/master, {out}/slave"
+          + (f", netem stats in {nf}" if nf.is_file() else ""))
+    for role, rc in status.items():
+        if rc not in (0, None) and not (role == "netem" and rc in (-signal.SIGINT, 130)):
+            log = out / role / "log.txt"
+            tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log.is_file() else []
+            print(f"teleop demo: {role} exited {rc}:\n    " + "\n    ".join(tail), file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _ms(x):
+    return "-" if x is None else f"{x * 1e3:.3f} ms"

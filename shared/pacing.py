@@ -1,0 +1,102 @@
+"""Fixed-rate loop timing: absolute deadlines, sleep then a short spin, real-time where permitted.
+
+NOTES.md (measured on these machines): plain `time.sleep` gives ~90 us median lateness and
+p99 0.5-0.85 ms; sleeping to ~150 us before the deadline then spinning, with timer slack 1 ns and
+SCHED_FIFO, gives a median below 1 us and p99 ~60 us. Busy-waiting the whole period at normal
+priority starves Zenoh's threads through the GIL, so the spin is kept short.
+
+Catch-up policy: the plant is physical, so no tick is ever skipped. A late tick runs at once and the
+next deadlines stay on the original grid (k * period from the start), so the loop catches up in a
+burst; every tick that starts a whole period or more late is counted as an overrun.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import time
+
+import numpy as np
+
+PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack_ns(ns: int = 1) -> bool:
+    """prctl(PR_SET_TIMERSLACK): wake-ups from sleep land within `ns` of the requested time."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def try_realtime(priority: int = 10) -> str:
+    """SCHED_FIFO for the calling thread if permitted; returns the policy now in force.
+
+    Call it after the network session and helper threads exist: threads inherit the policy.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (PermissionError, OSError, AttributeError):
+        return "SCHED_OTHER (real-time priority not permitted)"
+
+
+class Pacer:
+    """Waits for tick k's absolute deadline t0 + k * period on the monotonic clock."""
+
+    def __init__(self, period_s: float, spin_s: float = 150e-6, capacity: int = 1 << 20):
+        self.period_ns = int(round(period_s * 1e9))
+        self.spin_ns = int(spin_s * 1e9)
+        self.t0_ns = 0
+        self.lateness_s = np.zeros(capacity)
+        self.ticks = 0
+        self.overruns = 0
+
+    def start(self, t0_ns: int | None = None) -> None:
+        """Fix the epoch (perf_counter_ns); tick 0 is due at t0. Call `prepare()` before."""
+        self.t0_ns = time.perf_counter_ns() if t0_ns is None else t0_ns
+
+    @staticmethod
+    def prepare() -> None:
+        """Collect and freeze the heap before the loop (a collection takes milliseconds)."""
+        gc.collect()
+        gc.freeze()
+
+    def deadline_ns(self, k: int) -> int:
+        return self.t0_ns + k * self.period_ns
+
+    def wait(self, k: int) -> float:
+        """Sleep, then spin, until tick k is due; returns (and records) its lateness in s."""
+        due = self.t0_ns + k * self.period_ns
+        now = time.perf_counter_ns()
+        if due - now > self.spin_ns:
+            time.sleep((due - now - self.spin_ns) * 1e-9)
+        while (now := time.perf_counter_ns()) < due:
+            pass
+        late = (now - due) * 1e-9
+        i = self.ticks
+        if i < self.lateness_s.shape[0]:
+            self.lateness_s[i] = late
+        self.ticks = i + 1
+        if now - due >= self.period_ns:
+            self.overruns += 1
+        return late
+
+    def stats(self) -> dict:
+        """Lateness p50 / p99 / max (s) and the overrun fraction of the ticks run so far."""
+        n = min(self.ticks, self.lateness_s.shape[0])
+        if n == 0:
+            return {"tick_lateness_s": {"p50": None, "p99": None, "max": None},
+                    "overrun_fraction": 0.0, "overruns": 0, "ticks": 0}
+        a = self.lateness_s[:n]
+        return {
+            "tick_lateness_s": {"p50": float(np.percentile(a, 50)),
+                                "p99": float(np.percentile(a, 99)),
+                                "p999": float(np.percentile(a, 99.9)),
+                                "max": float(a.max())},
+            "overrun_fraction": self.overruns / self.ticks,
+            "overruns": self.overruns,
+            "ticks": self.ticks,
+        }

@@ -55,6 +55,11 @@ def cmd_sim(args) -> int:
     summ = run.run()
     twin.write_trace(out / "trace.npz", run)
     twin.write_json(out / "summary.json", summ)
+    from .telemetry import log_twin_run, rerun_enabled
+
+    if rerun_enabled(args):  # same entities as a live run, from the trace arrays (exact)
+        log_twin_run(args, run, getattr(args, "session", None)
+                     or f"sim-{sc.name}-{time.strftime('%Y%m%dT%H%M%S')}")
     print(format_summary(summ))
     print(f"wrote {out / 'summary.json'} and {out / 'trace.npz'} "
           f"({summ['master']['ticks']} ticks in {run.wall_s:.2f} s wall)")
@@ -106,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="run a scenario offline (virtual time), write summary + trace")
     add_scenario_args(p)
     p.add_argument("--out", default="out/sim", help="output folder (default: out/sim)")
+    from .telemetry import add_rerun_args
+
+    add_rerun_args(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("show", help="print the fully resolved scenario, every default included")

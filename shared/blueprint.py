@@ -1,0 +1,90 @@
+"""The Rerun viewer layout of a teleoperation run, and the static styling of its entities.
+
+One place for what the viewer shows (ARCHITECTURE §3 entity paths): the four funnels in a grid,
+both sides' positions in one plot (a ping-pong between master and slave is visible there),
+torques, theta and |W|, the delay per direction (target and measured), the two arms in 2-D and
+the event log. Every process of a run sends the same blueprint and styling, so whichever of
+them reaches the viewer first, the layout is the same.
+"""
+
+from __future__ import annotations
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+SIDES = ("master", "slave")
+DIRECTIONS = ("m2s", "s2m")
+N_JOINTS = 2
+
+# master in blues, slave in oranges; the funnel bounds in grey
+COLOR = {"master": [(31, 119, 180), (100, 170, 230)], "slave": [(230, 110, 20), (250, 175, 90)]}
+BOUND_COLOR = (150, 150, 150)
+NET_COLOR = {"m2s": [(120, 120, 120), (31, 119, 180)], "s2m": [(120, 120, 120), (230, 110, 20)]}
+
+
+def styling() -> list[tuple[str, object]]:
+    """(entity path, static archetype) pairs: series names, colours and widths of every entity."""
+    out: list[tuple[str, object]] = []
+    for side in SIDES:
+        c1, c2 = COLOR[side]
+        for j in range(1, N_JOINTS + 1):
+            out.append((f"/{side}/error/j{j}",
+                        rr.SeriesLines(names=[f"{side} e{j}", "+rho", "-rho"],
+                                       colors=[c1, BOUND_COLOR, BOUND_COLOR], widths=[2, 1, 1])))
+        out.append((f"/{side}/q", rr.SeriesLines(names=[f"{side} q1", f"{side} q2"], colors=[c1, c2],
+                                                 widths=[2, 2])))
+        out.append((f"/{side}/tau", rr.SeriesLines(names=[f"{side} tau1", f"{side} tau2"],
+                                                   colors=[c1, c2], widths=[1.5, 1.5])))
+        out.append((f"/{side}/theta", rr.SeriesLines(names=[f"{side} theta"], colors=[c1], widths=[2])))
+        out.append((f"/{side}/W_norm", rr.SeriesLines(names=[f"{side} |W|"], colors=[c2], widths=[1])))
+    for side in SIDES:
+        c1, c2 = COLOR[side]
+        width = 0.02 if side == "master" else 0.012  # master under, slave over: both visible
+        out.append((f"/world/{side}", rr.LineStrips2D.from_fields(colors=[c1], radii=[width])))
+        out.append((f"/world/{side}", rr.Points2D.from_fields(colors=[c2], radii=[width * 1.6])))
+    for d in DIRECTIONS:
+        out.append((f"/net/{d}/delay_ms", rr.SeriesLines(names=[f"{d} target", f"{d} measured"],
+                                                         colors=NET_COLOR[d], widths=[1, 2])))
+    return out
+
+
+def blueprint(arm_reach_m: float = 1.0, window_s: float | None = None) -> rrb.Blueprint:
+    """The layout. `window_s`: plots scroll over the last window_s seconds of sim_time (live
+    runs); None shows the whole run (saved and offline runs)."""
+    ranges = None
+    if window_s is not None:
+        ranges = rrb.VisibleTimeRange(
+            "sim_time",
+            start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
+            end=rrb.TimeRangeBoundary.cursor_relative(),
+        )
+
+    def plot(name: str, contents, **kw) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(name=name, contents=contents, time_ranges=ranges, **kw)
+
+    funnels = rrb.Grid(
+        *[plot(f"{side} e{j} in its funnel (+/-rho)", [f"/{side}/error/j{j}"],
+               plot_legend=rrb.PlotLegend(visible=False))
+          for side in SIDES for j in range(1, N_JOINTS + 1)],
+        grid_columns=2, name="funnels",
+    )
+    signals = rrb.Vertical(
+        plot("positions q, master and slave (rad)", ["/master/q", "/slave/q"]),
+        plot("torques tau (N m)", ["/master/tau", "/slave/tau"]),
+        plot("adaptation: theta and |W|", [f"/{s}/{k}" for s in SIDES for k in ("theta", "W_norm")]),
+        name="signals",
+    )
+    r = 1.1 * arm_reach_m
+    world = rrb.Vertical(
+        rrb.Spatial2DView(name="arms (master blue, slave orange)", origin="/world",
+                          visual_bounds=rrb.VisualBounds2D(x_range=[-r, r], y_range=[-r, r])),
+        plot("one-way delay per direction (ms)", [f"/net/{d}/delay_ms" for d in DIRECTIONS]),
+        rrb.TextLogView(name="events", origin="/events"),
+        row_shares=[3, 2, 2], name="world",
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(funnels, signals, world, column_shares=[2, 2, 1.5]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
+    )

@@ -1,0 +1,189 @@
+"""Live master and slave processes over real Zenoh sessions on loopback (direct mode, no netem)."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import time
+
+import pytest
+import zenoh
+
+from livetools import processes, summary
+from shared import bus, wire
+
+ZERO = ["--set", "network.m2s.delay_s=0", "--set", "network.s2m.delay_s=0"]
+
+
+def station_args(role, session, out, duration, *extra):
+    return ["paper-damping", "--session", session, "--direct", "--out", str(out / role),
+            "--set", f"run.duration_s={duration}", *ZERO, *extra]
+
+
+@pytest.mark.parametrize("first", ["master", "slave"])
+def test_stations_start_in_either_order(tmp_path, first):
+    port = bus.free_port("udp")
+    ep = f"udp/127.0.0.1:{port}"
+    session = f"order-{first}-{port}"
+    listen = {"slave": ["--listen", ep], "master": ["--connect", ep]}
+    second = "slave" if first == "master" else "master"
+    with processes(tmp_path / "logs") as ps:
+        for i, role in enumerate((first, second)):
+            ps.start(role, f"{role}_station", *station_args(role, session, tmp_path, 1.0),
+                     *listen[role])
+            if i == 0:
+                time.sleep(1.5)  # the first one waits for the other
+        for role in ("master", "slave"):
+            assert ps.wait(role, 60) == 0, ps.log(role)
+    for role in ("master", "slave"):
+        s = summary(tmp_path / role)
+        assert s[role]["ticks"] == 1000
+        assert s["live"]["packets"]["received"] > 900
+        assert s["live"]["packets"]["rejected"] == 0
+
+
+def test_different_scenarios_are_refused_naming_the_keys(tmp_path):
+    port = bus.free_port("udp")
+    ep = f"udp/127.0.0.1:{port}"
+    session = f"mismatch-{port}"
+    with processes(tmp_path / "logs") as ps:
+        ps.start("slave", "slave_station", *station_args("slave", session, tmp_path, 1.0),
+                 "--listen", ep, "--set", "controller.gamma=2")
+        ps.start("master", "master_station", *station_args("master", session, tmp_path, 1.0),
+                 "--connect", ep)
+        assert ps.wait("master", 60) == 2
+        assert ps.wait("slave", 60) == 2
+        assert "controller.gamma" in ps.log("master")
+        assert "controller.gamma" in ps.log("slave")
+    assert not (tmp_path / "master" / "summary.json").exists()
+
+
+def _watch_master(ep: str, session: str):
+    """A third-party Zenoh client reading the master's stream (as the README says one can)."""
+    conf = bus.zenoh_config(type("A", (), {"mode": "client", "connect": [ep], "listen": [],
+                                           "zenoh_config": None, "transport": "udp"})())
+    limit = time.monotonic() + 30
+    while True:  # in client mode open() fails until the station listens
+        try:
+            zs = zenoh.open(conf)
+            break
+        except zenoh.ZError:
+            if time.monotonic() > limit:
+                raise
+            time.sleep(0.2)
+    sub = zs.declare_subscriber(bus.state_key(session, "master", "tx"),
+                                zenoh.handlers.RingChannel(4096))
+    return zs, sub
+
+
+def test_killing_the_slave_puts_the_master_in_safe_stop_within_the_watchdog(tmp_path):
+    port = bus.free_port("udp")
+    ep = f"udp/127.0.0.1:{port}"
+    session = f"kill-{port}"
+    with processes(tmp_path / "logs") as ps:
+        ps.start("master", "master_station", *station_args("master", session, tmp_path, 6.0),
+                 "--listen", ep)
+        ps.start("slave", "slave_station", *station_args("slave", session, tmp_path, 6.0),
+                 "--connect", ep)
+        zs, sub = _watch_master(ep, session)
+        try:
+            # wait until the run is well under way (master packets at t > 2 s)
+            t_master = 0.0
+            limit = time.monotonic() + 40
+            while t_master < 2.0 and time.monotonic() < limit:
+                s = sub.try_recv()
+                if s is None:
+                    time.sleep(0.001)
+                    continue
+                t_master = wire.decode(s.payload.to_bytes(), 2).t
+            assert t_master >= 2.0, ps.log("master")
+            ps.kill("slave")
+            killed = time.monotonic()
+            safe_at = None
+            while time.monotonic() < killed + 3.0 and safe_at is None:
+                s = sub.try_recv()
+                if s is None:
+                    time.sleep(0.0005)
+                    continue
+                if wire.decode(s.payload.to_bytes(), 2).safe_stop:
+                    safe_at = time.monotonic()
+        finally:
+            sub.undeclare()
+            zs.close()
+        assert ps.wait("master", 30) == 0, ps.log("master")
+    s = summary(tmp_path / "master")
+    wd = s["live"]["watchdog_s"]
+    assert wd == pytest.approx(0.3)
+    assert safe_at is not None, "the master never flagged a safe stop"
+    # measured from outside, kill -> first packet flagged safe stop: at most watchdog + 50 ms
+    assert safe_at - killed <= wd + 0.05, safe_at - killed
+    stops = s["live"]["safe_stops"]
+    assert stops and stops[0]["reason"] == "watchdog"
+    assert s["master"]["ticks"] == 6000  # it kept running, held, and wrote its summary
+    assert all(math.isfinite(x) for x in s["master"]["max_abs_tau"])
+
+
+def _junk(seq_old: int, i: int) -> bytes:
+    good = wire.encode(0, 0, seq_old, 0.0, 0, (0.1, 0.1), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    kind = i % 4
+    if kind == 0:
+        return good[:-3]  # wrong length
+    if kind == 1:
+        return b"XX" + good[2:]  # wrong magic
+    if kind == 2:
+        return good[:32] + struct.pack("<d", math.nan) + good[40:]  # NaN
+    return good  # a valid packet with an old seq: stale
+
+
+def test_a_flood_of_bad_packets_is_counted_and_never_reaches_the_controller(tmp_path):
+    results = {}
+    for label in ("clean", "flooded"):
+        port = bus.free_port("udp")
+        ep = f"udp/127.0.0.1:{port}"
+        session = f"flood-{label}-{port}"
+        out = tmp_path / label
+        sent = 0
+        with processes(tmp_path / f"logs-{label}") as ps:
+            ps.start("slave", "slave_station", *station_args("slave", session, out, 3.0),
+                     "--listen", ep)
+            ps.start("master", "master_station", *station_args("master", session, out, 3.0),
+                     "--connect", ep)
+            if label == "flooded":
+                zs, sub = _watch_master(ep, session)
+                try:
+                    pub = zs.declare_publisher(bus.state_key(session, "master", "tx"))
+                    # wait for the run, then flood the slave's input with junk for ~1.5 s
+                    limit = time.monotonic() + 40
+                    while time.monotonic() < limit:
+                        s = sub.try_recv()
+                        if s is not None and wire.decode(s.payload.to_bytes(), 2).t > 0.5:
+                            break
+                        time.sleep(0.001)
+                    end = time.monotonic() + 1.5
+                    while time.monotonic() < end:
+                        pub.put(_junk(1, sent))
+                        sent += 1
+                        if sent % 2 == 0:
+                            time.sleep(0.001)
+                finally:
+                    sub.undeclare()
+                    zs.close()
+            for role in ("master", "slave"):
+                assert ps.wait(role, 60) == 0, ps.log(role)
+        results[label] = (summary(out / "slave"), sent)
+    clean, _ = results["clean"]
+    flooded, sent = results["flooded"]
+    pk = flooded["live"]["packets"]
+    assert sent > 1000
+    bad = pk["rejected"] + pk["stale"]
+    # every junk packet that arrived was counted (best effort over UDP may lose a few)
+    assert 0.9 * sent <= bad <= sent
+    assert pk["rejected"] >= 0.6 * sent and pk["stale"] >= 0.15 * sent
+    assert set(flooded["live"]["rejected_reasons"]) == {"length", "magic", "non-finite"}
+    # and the run's metrics equal a clean run's within live timing noise
+    for key in ("max_ratio", "rms_tail"):
+        for a, b in zip(clean["slave"][key], flooded["slave"][key]):
+            assert abs(a - b) <= 0.02 * max(abs(a), 1e-3) + 2e-3, (key, a, b)
+    assert flooded["slave"]["violation_fraction"] == [0.0, 0.0]
+    assert json.dumps(flooded)  # finite, serialisable

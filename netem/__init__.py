@@ -1,1 +1,1 @@
-"""netem process shell (see its issue)."""
+"""netem process shell: the Zenoh relay applying shared.channel per direction (see relay.py)."""

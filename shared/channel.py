@@ -144,6 +144,7 @@ class Channel:
         self.timeline = Timeline(tl) if tl else None
         self._varying = self.timeline.names() if self.timeline else []
         self.seed = seed
+        self.t_origin_s = 0.0  # the timeline's t = 0 on this channel's clock (netem sets it)
         self._rng = {k: random.Random(f"teleop-channel:{seed}:{k}")
                      for k in ("loss", "ge", "jitter", "retx", "dup")}
         self._fifo = p["order"] == "fifo"
@@ -166,14 +167,15 @@ class Channel:
         if not self._varying:
             return self.params
         p = dict(self.params)
+        t = t_s - self.t_origin_s
         for name in self._varying:
-            p[name] = self.timeline.value(name, t_s)
+            p[name] = self.timeline.value(name, t)
         return p
 
     def target_delay(self, t_s: float) -> float:
         """The configured base delay at t (jitter and queueing not included), s."""
         if "delay_s" in self._varying:
-            return self.timeline.value("delay_s", t_s)
+            return self.timeline.value("delay_s", t_s - self.t_origin_s)
         return self.params["delay_s"]
 
     def __len__(self) -> int:

@@ -147,3 +147,38 @@ def run_demo(args) -> int:
 
 def _ms(x):
     return "-" if x is None else f"{x * 1e3:.3f} ms"
+
+
+def bench_loop(args) -> int:
+    """Benchmark: the stations at run.rate_hz for --duration s; lateness, overruns, CPU per process."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="teleop-bench-") as tmp:
+        args.out = tmp
+        rc = run_demo(args)
+        rows = []
+        for role in ("master", "slave"):
+            f = Path(tmp) / role / "summary.json"
+            if not f.is_file():
+                continue
+            live = json.loads(f.read_text())["live"]
+            lat = live["tick_lateness_s"]
+            rows.append((role, lat["p50"], lat["p99"], lat.get("p999"), lat["max"],
+                         live["overruns"], live["ticks"], live["cpu_fraction"],
+                         live["scheduler"]))
+        nf = Path(tmp) / "netem" / "stats.json"
+        netem_cpu = None
+        if nf.is_file():
+            netem_cpu = json.loads(nf.read_text()).get("cpu_fraction")
+    print(f"\nloop benchmark, {args.duration} s at the scenario's rate, "
+          f"{'direct' if args.direct else 'through netem'} over {args.transport}:")
+    print(f"{'process':8} {'p50 ms':>8} {'p99 ms':>8} {'p99.9 ms':>9} {'max ms':>8} "
+          f"{'overruns':>10} {'CPU':>6}  scheduler")
+    for role, p50, p99, p999, mx, ov, n, cpu, sch in rows:
+        print(f"{role:8} {p50 * 1e3:8.3f} {p99 * 1e3:8.3f} {(p999 or 0) * 1e3:9.3f} "
+              f"{mx * 1e3:8.3f} {ov:5d}/{n:<5d} {cpu * 100:5.1f}%  {sch}")
+    if netem_cpu is not None:
+        print(f"{'netem':8} {'':>8} {'':>8} {'':>9} {'':>8} {'':>10} {netem_cpu * 100:5.1f}%")
+    print("(lateness: tick start minus its absolute deadline; overrun: a tick started a whole "
+          "period or more late; CPU: process CPU time / wall time, all threads)")
+    return rc

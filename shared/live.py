@@ -84,7 +84,7 @@ class Stop:
 
 def _hello_payload(role: str, sc: scenario.Scenario) -> bytes:
     return json.dumps({"role": role, "digest": sc.digest(), "values": sc.values,
-                       "pid": os.getpid()}).encode()
+                       "pid": os.getpid(), "host_id": host_id()}).encode()
 
 
 def _reply_text(reply) -> str | None:
@@ -112,15 +112,49 @@ def handshake_master(zs, sc, session: str, stop: Stop) -> tuple[int | None, str]
                 zs.get(key(session, "slave", "start"), payload=json.dumps(
                     {"abort": msg}).encode(), timeout=1.0)
                 return None, msg
-            t_send = time.perf_counter_ns()
-            for r in zs.get(key(session, "slave", "start"), payload=json.dumps(
-                    {"offset_s": offset_s, "digest": sc.digest()}).encode(), timeout=2.0):
-                if _reply_text(r) == "ok":
-                    t_back = time.perf_counter_ns()
-                    # the slave set its t0 on receipt, about half a round trip after t_send
-                    return (t_send + t_back) // 2 + int(offset_s * 1e9), "started"
+            return _start_slave(zs, sc, session, hello, offset_s)
         time.sleep(0.05)
     return None, "interrupted" if stop.set else "no slave answered within live.start_timeout_s"
+
+
+def host_id() -> str:
+    """Same value for every process of one running machine (boot id + host name)."""
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        boot = "?"
+    return f"{os.uname().nodename}/{boot}"
+
+
+def _start_slave(zs, sc, session: str, hello: dict, offset_s: float) -> tuple[int | None, str]:
+    """Send the start. On one machine both sides share CLOCK_REALTIME, so t = 0 is a wall-clock
+    instant and the two starts agree to microseconds. Across machines no clock is shared: the
+    slave starts `offset_s` after the query arrives, and the master after half the smallest of
+    five round trips, so the starts agree to within half a round trip."""
+    start_key = key(session, "slave", "start")
+    same_host = hello.get("host_id") == host_id()
+    if same_host:
+        start_wall_ns = time.time_ns() + int(offset_s * 1e9)
+        req = {"digest": sc.digest(), "offset_s": offset_s, "start_wall_ns": start_wall_ns,
+               "host_id": host_id()}
+        for r in zs.get(start_key, payload=json.dumps(req).encode(), timeout=2.0):
+            if _reply_text(r) == "ok":
+                t0 = time.perf_counter_ns() + (start_wall_ns - time.time_ns())
+                return t0, "started: wall clock shared (one machine)"
+        return None, "the slave did not accept the start"
+    rtts = []
+    for _ in range(5):
+        t1 = time.perf_counter_ns()
+        if any(_reply_text(r) for r in zs.get(key(session, "slave", "hello"), timeout=1.0)):
+            rtts.append(time.perf_counter_ns() - t1)
+    rtt = min(rtts) if rtts else 0
+    req = {"digest": sc.digest(), "offset_s": offset_s}
+    t_send = time.perf_counter_ns()
+    for r in zs.get(start_key, payload=json.dumps(req).encode(), timeout=2.0):
+        if _reply_text(r) == "ok":
+            return (t_send + rtt // 2 + int(offset_s * 1e9),
+                    f"started: handshake, starts agree within +/- {rtt / 2e6:.2f} ms")
+    return None, "the slave did not accept the start"
 
 
 class SlaveStart:
@@ -130,6 +164,7 @@ class SlaveStart:
         self.sc = sc
         self.t0_ns: int | None = None
         self.abort: str | None = None
+        self.sync = ""
         self.event = threading.Event()
 
     def on_query(self, query):
@@ -147,7 +182,12 @@ class SlaveStart:
             query.reply_err(b"digest mismatch")
             return
         if self.t0_ns is None:
-            self.t0_ns = time.perf_counter_ns() + int(float(req["offset_s"]) * 1e9)
+            if "start_wall_ns" in req and req.get("host_id") == host_id():
+                self.t0_ns = time.perf_counter_ns() + (int(req["start_wall_ns"]) - time.time_ns())
+                self.sync = "wall clock shared (one machine)"
+            else:
+                self.t0_ns = time.perf_counter_ns() + int(float(req["offset_s"]) * 1e9)
+                self.sync = "handshake: t = 0 set on receipt of the master's start"
         query.reply(query.key_expr, b"ok")
         self.event.set()
 
@@ -176,7 +216,11 @@ def run(role: str, args) -> int:
     rx_key = bus.state_key(session, peer, "tx") if args.direct else bus.state_key(session, role,
                                                                                  "rx")
     station = Station(role, sc.values, record=True)
-    tel = None  # Rerun telemetry: wired in with its issue
+    from . import telemetry  # Rerun: off (None) unless a Rerun flag is given
+
+    # started here, before Zenoh and real-time priority: its sender process takes ~1 s to start
+    tel = (telemetry.Telemetry(args, session, role, sc.values).start()
+           if telemetry.rerun_enabled(args) else None)
     try:
         conf = bus.zenoh_config(args)
     except ConfigError as exc:
@@ -197,6 +241,7 @@ def run(role: str, args) -> int:
         try:
             if role == "master":
                 t0_ns, msg = handshake_master(zs, sc, session, stop)
+                start_sync = msg.removeprefix("started: ")
                 if t0_ns is None:
                     print(f"teleop-{role}: {msg}", file=sys.stderr)
                     return EXIT_MISMATCH if msg.startswith("scenario mismatch") else 1
@@ -216,6 +261,7 @@ def run(role: str, args) -> int:
                              "live.start_timeout_s"), file=sys.stderr)
                     return 1
                 t0_ns = start.t0_ns
+                start_sync = start.sync
             print(f"teleop-{role}: session {session!r} starts, scenario {sc.name} "
                   f"({sc.digest()[:12]}), {station.n_ticks} ticks at {sc['run.rate_hz']:g} Hz",
                   file=sys.stderr)
@@ -224,6 +270,8 @@ def run(role: str, args) -> int:
             rt = try_realtime() if sc["live.realtime"] else "SCHED_OTHER (live.realtime off)"
             set_timer_slack_ns(1)
             pacer = Pacer(station.dt, spin_s=sc["live.spin_s"], capacity=station.n_ticks)
+            if tel is not None:  # events and overruns reach /events without the loop's help
+                tel.watch(station, pacer)
             pacer.prepare()
             # anything received before t = 0 (warm-up, a previous session) is not part of the run
             while pacer.t0_ns == 0 and time.perf_counter_ns() < t0_ns - 2_000_000:
@@ -231,7 +279,9 @@ def run(role: str, args) -> int:
                 time.sleep(0.001)
             inbox.drain()
             pacer.start(t0_ns)
+            cpu0, wall0 = time.process_time(), time.perf_counter()
             interrupted = _loop(station, pacer, inbox, pub, tel, stop)
+            cpu = (time.process_time() - cpu0) / max(1e-9, time.perf_counter() - wall0)
             if interrupted:
                 note = f"interrupted by {stop.signal} at t = {station.k * station.dt:.3f} s"
         finally:
@@ -242,6 +292,8 @@ def run(role: str, args) -> int:
     live = pacer.stats()
     live.update({"packets": dict(station.packets), "rejected_reasons": station.rejected_reasons,
                  "safe_stops": list(station.safe_stops), "scheduler": rt,
+                 "start_sync": start_sync,
+                 "cpu_fraction": cpu,  # CPU time of the whole process (all threads) / wall time
                  "watchdog_s": station.watchdog_s})
     if note:
         live["note"] = note

@@ -1,0 +1,125 @@
+"""`teleop demo`: three real processes through netem, compared with the offline twin."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from livetools import demo, processes, summary
+from shared import bus, scenario, twin
+
+
+def twin_run(sets):
+    r = twin.TwinRun(scenario.load("paper-damping", sets))
+    return r.run(), {"master": r.master.recorded(), "slave": r.slave.recorded()}
+
+
+def assert_parity(out, live: dict, ref, role: str):
+    """Live vs twin, same scenario.
+
+    The crisp check: the peer data each station used was, at the median, exactly as old as in
+    the twin (the nominal delay + one tick), within 1 ms. The metrics then agree loosely: the live
+    exchange adds the transport hop and netem's release error (0.2-0.6 ms on loopback) and late
+    ticks (p99.9 lateness 0.5-2 ms on a quiet machine, up to ~50 ms seen while other jobs loaded
+    both cores), which make some peer data a few ticks older than in the twin. That moves e by
+    about |dq| x lateness; tolerances: RMS error within 15 % + 2e-4 rad, max |e|/rho within 0.1
+    (at rho ~ rho_inf = 0.02 a 2e-3 rad glitch is 0.1). Positions are not compared: the PPC
+    synchronises the arms but does not hold where they are (without delay both sink under
+    gravity together), and that common motion is neutrally stable, so timing noise moves it
+    freely (0.3 rad apart after 5 s, measured)."""
+    ref_summary, ref_traces = ref
+    d = np.load(out / role / "trace.npz")
+    cols = list(d["columns"])
+    a, b = d[role], ref_traces[role]
+    assert a.shape == b.shape
+    t, peer_t = cols.index("t"), cols.index("peer_t")
+    ok_a, ok_b = np.isfinite(a[:, peer_t]), np.isfinite(b[:, peer_t])
+    age_a = np.median(a[ok_a, t] - a[ok_a, peer_t])
+    age_b = np.median(b[ok_b, t] - b[ok_b, peer_t])
+    assert abs(age_a - age_b) <= 1e-3, (role, "median age of the peer data", age_a, age_b)
+    for j in (1, 2):
+        e = cols.index(f"e{j}")
+        rms_a, rms_b = np.sqrt(np.mean(a[:, e] ** 2)), np.sqrt(np.mean(b[:, e] ** 2))
+        assert abs(rms_a - rms_b) <= 0.15 * rms_b + 2e-4, (role, j, rms_a, rms_b)
+    for x, y in zip(live[role]["max_ratio"], ref_summary[role]["max_ratio"]):
+        assert abs(x - y) <= 0.1, (role, "max_ratio", x, y)
+    assert live[role]["violation_fraction"] == ref_summary[role]["violation_fraction"]
+
+
+def test_demo_without_delay_keeps_ppc_in_the_funnel_as_the_twin_does(tmp_path):
+    sets = ["network.m2s.delay_s=0", "network.s2m.delay_s=0", "run.duration_s=5"]
+    p = demo(tmp_path, "paper-damping", "--duration", "5", "--set", sets[0], "--set", sets[1])
+    assert p.returncode == 0, p.stdout + p.stderr
+    ref = twin_run(sets)
+    for role in ("master", "slave"):
+        s = summary(tmp_path / role)
+        assert s[role]["ticks"] == 5000
+        assert max(s[role]["max_ratio"]) < 1.0
+        assert_parity(tmp_path, s, ref, role)
+        live = s["live"]
+        assert live["overrun_fraction"] < 0.01, live  # rate: < 1 % of ticks with 3 processes
+        assert live["packets"]["rejected"] == 0
+        assert live["packets"]["received"] >= 4900
+    stats = json.loads((tmp_path / "netem" / "stats.json").read_text())
+    assert stats  # netem's final stats were collected
+
+
+def test_demo_small_delays_over_tcp_match_the_twin(tmp_path):
+    sets = ["network.m2s.delay_s=0.05", "network.s2m.delay_s=0.07", "run.duration_s=5",
+            "controller.kind=af_consistent"]
+    args = sum((["--set", s] for s in sets), [])
+    p = demo(tmp_path, "paper-damping", "--transport", "tcp", *args)
+    assert p.returncode == 0, p.stdout + p.stderr
+    ref = twin_run(sets)
+    for role in ("master", "slave"):
+        s = summary(tmp_path / role)
+        assert s[role]["ticks"] == 5000
+        assert_parity(tmp_path, s, ref, role)
+        assert s["live"]["overrun_fraction"] < 0.01
+
+
+def test_stations_wait_for_a_netem_started_last(tmp_path):
+    port = bus.free_port("udp")
+    ep = f"udp/127.0.0.1:{port}"
+    common = ["paper-damping", "--session", f"late-netem-{port}", "--set", "run.duration_s=1",
+              "--set", "network.m2s.delay_s=0.02", "--set", "network.s2m.delay_s=0.02"]
+    with processes(tmp_path / "logs") as ps:
+        for role in ("master", "slave"):
+            ps.start(role, f"{role}_station", *common, "--mode", "client", "--connect", ep,
+                     "--out", str(tmp_path / role))
+        time.sleep(2.0)
+        ps.start("netem", "netem", *common, "--mode", "peer", "--listen", ep)
+        for role in ("master", "slave"):
+            assert ps.wait(role, 60) == 0, ps.log(role) + ps.log("netem")
+    for role in ("master", "slave"):
+        assert summary(tmp_path / role)[role]["ticks"] == 1000
+
+
+def test_demo_with_a_bad_scenario_exits_2_and_starts_nothing(tmp_path):
+    p = demo(tmp_path / "o", "paper-damping", "--set", "controller.kind=nope")
+    assert p.returncode == 2 and "controller.kind" in p.stderr
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("role", ["master"])
+def test_interrupting_a_station_still_writes_its_summary(tmp_path, role):
+    port = bus.free_port("udp")
+    ep = f"udp/127.0.0.1:{port}"
+    common = ["paper-damping", "--session", f"int-{port}", "--direct", "--set",
+              "run.duration_s=30", "--set", "network.m2s.delay_s=0", "--set",
+              "network.s2m.delay_s=0"]
+    import signal
+
+    with processes(tmp_path / "logs") as ps:
+        ps.start("slave", "slave_station", *common, "--listen", ep, "--out", str(tmp_path / "slave"))
+        ps.start("master", "master_station", *common, "--connect", ep,
+                 "--out", str(tmp_path / "master"))
+        time.sleep(4.0)
+        ps.kill("master", signal.SIGINT)
+        assert ps.wait("master", 20) == 0, ps.log("master")
+    s = summary(tmp_path / "master")
+    assert "interrupted by SIGINT" in s["live"]["note"]
+    assert 0 < s["master"]["ticks"] < 30000

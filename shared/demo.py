@@ -69,23 +69,29 @@ def run_demo(args) -> int:
     common = [args.scenario, "--session", session]
     for s in sets:
         common += ["--set", s]
-    rerun = list(getattr(args, "rerun_passthrough", []) or [])
+    from .telemetry import DemoRecording
+
+    rr_demo = DemoRecording(args, out, session).start()  # Rerun flags per child, one file at end
     procs: dict[str, subprocess.Popen] = {}
     if args.direct:
         procs["slave"] = _spawn([py, "-m", "slave_station", *common, "--direct", "--mode", "peer",
-                                 "--listen", ep, "--out", str(out / "slave"), *rerun],
+                                 "--listen", ep, "--out", str(out / "slave"),
+                                 *rr_demo.argv("slave")],
                                 out / "slave" / "log.txt")
         time.sleep(0.3)
         procs["master"] = _spawn([py, "-m", "master_station", *common, "--direct", "--mode",
-                                  "peer", "--connect", ep, "--out", str(out / "master"), *rerun],
+                                  "peer", "--connect", ep, "--out", str(out / "master"),
+                                  *rr_demo.argv("master")],
                                  out / "master" / "log.txt")
     else:
         procs["netem"] = _spawn([py, "-m", "netem", *common, "--mode", "peer", "--listen", ep,
-                                 "--stats-out", str(out / "netem" / "stats.json"), *rerun],
+                                 "--stats-out", str(out / "netem" / "stats.json"),
+                                 *rr_demo.argv("netem")],
                                 out / "netem" / "log.txt")
         for role in ("slave", "master"):
             procs[role] = _spawn([py, "-m", f"{role}_station", *common, "--mode", "client",
-                                  "--connect", ep, "--out", str(out / role), *rerun],
+                                  "--connect", ep, "--out", str(out / role),
+                                  *rr_demo.argv(role)],
                                  out / role / "log.txt")
     print(f"teleop demo: session {session!r}, {sc.name}, {sc['run.duration_s']:g} s, "
           f"{'direct' if args.direct else 'through netem'} over {transport} {ep}; "
@@ -114,6 +120,7 @@ def run_demo(args) -> int:
             if role in procs:
                 rc = _stop(procs[role])
                 status.setdefault(role, rc)
+        rr_demo.finish()
     if "netem" in procs and status.get("netem") not in (0, -signal.SIGINT, 130):
         failed = True
     report = {"session": session, "exit_status": status, "endpoint": ep}

@@ -23,6 +23,7 @@ import argparse
 import atexit
 import math
 import os
+import struct
 import sys
 import threading
 import time
@@ -95,35 +96,81 @@ def has_display() -> bool:
 class Ring:
     """Single-producer single-consumer ring of float rows; `push` never blocks, drops when full.
 
-    The producer only writes `w` and the consumer only writes `r` (each a Python int, so an
-    assignment is atomic under the GIL); the consumer copies rows [r, w) out before moving r.
+    Lives in `mem` (a bytearray, or an mmap shared with the sender process) at `offset_words`:
+    a header [w, r, dropped, 0] of int64, then cap rows of n_cols float64. The producer only
+    writes w and dropped, the consumer only r; a row is stored before w moves past it, and the
+    consumer copies rows [r, w) out before moving r (aligned 8-byte stores are atomic on the
+    machines we run on).
     """
 
-    def __init__(self, n_cols: int, rows: int = RING_ROWS):
-        cap = 1 << max(4, int(rows - 1).bit_length())
-        self.buf = np.full((cap, n_cols), np.nan)
+    def __init__(self, n_cols: int, rows: int = RING_ROWS, mem=None, offset_words: int = 0):
+        cap = ring_capacity(rows)
+        if mem is None:
+            mem = bytearray(ring_words(n_cols, rows) * 8)
+        self.mem = mem
         self.cap = cap
         self.mask = cap - 1
-        self.w = 0
-        self.r = 0
-        self.dropped = 0
+        self.n_cols = n_cols
+        self.hdr = memoryview(mem).cast("B")[offset_words * 8:(offset_words + 4) * 8].cast("q")
+        self.base = (offset_words + 4) * 8
+        self.row_bytes = 8 * n_cols
+        self._pack = struct.Struct(f"<{n_cols}d").pack_into
+        self.buf = np.frombuffer(mem, dtype=np.float64, count=cap * n_cols,
+                                 offset=self.base).reshape(cap, n_cols)
+        self._w = self.hdr[0]
 
     def push(self, row) -> None:
-        w = self.w
-        if w - self.r >= self.cap:
-            self.dropped += 1
+        w = self._w
+        hdr = self.hdr
+        if w - hdr[1] >= self.cap:
+            hdr[2] += 1
             return
-        self.buf[w & self.mask] = row
-        self.w = w + 1
+        self._pack(self.mem, self.base + (w & self.mask) * self.row_bytes, *row)
+        self._w = w = w + 1
+        hdr[0] = w
 
     def pop(self) -> np.ndarray | None:
-        r, w = self.r, self.w
+        hdr = self.hdr
+        w, r = hdr[0], hdr[1]
         if w == r:
             return None
-        idx = np.arange(r, w) & self.mask
-        out = self.buf[idx]  # a copy (fancy indexing)
-        self.r = w
+        out = self.buf[np.arange(r, w) & self.mask]  # a copy (fancy indexing)
+        hdr[1] = w
         return out
+
+    @property
+    def w(self) -> int:
+        return self.hdr[0]
+
+    @property
+    def dropped(self) -> int:
+        return self.hdr[2]
+
+
+def ring_capacity(rows: int) -> int:
+    return 1 << max(4, int(rows - 1).bit_length())
+
+
+def ring_words(n_cols: int, rows: int) -> int:
+    return 4 + ring_capacity(rows) * n_cols
+
+
+CTRL_WORDS = 8  # shared block: [closed, station pid, events dropped, 0...], then the rings
+RING_NAMES = (("rows", None), ("m2s", 3), ("s2m", 3))
+
+
+def shared_words(n_cols: int, rows: int) -> int:
+    return CTRL_WORDS + sum(ring_words(nc or n_cols, rows) for _, nc in RING_NAMES)
+
+
+def map_rings(mem, n_cols: int, rows: int):
+    """The control words (an int64 memoryview) and the rings over one shared buffer."""
+    ctrl = memoryview(mem).cast("B")[:CTRL_WORDS * 8].cast("q")
+    rings, off = {}, CTRL_WORDS
+    for name, nc in RING_NAMES:
+        rings[name] = Ring(nc or n_cols, rows, mem=mem, offset_words=off)
+        off += ring_words(nc or n_cols, rows)
+    return ctrl, rings
 
 
 def _noop(*_a, **_k) -> None:
@@ -187,6 +234,7 @@ def send_rows(rec, side: str, rows: np.ndarray, l1: float, l2: float, arm: _ArmD
 
     def scalars(path: str, cols) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=cols))
+        time.sleep(0)  # release the GIL between entities: a waiting control loop gets it now
 
     rho = rows[:, COL["rho"]]
     for j in (1, 2):
@@ -230,20 +278,154 @@ def send_events(rec, events: list[tuple[float, str, str]]) -> None:
 
 
 # ----- the recording ---------------------------------------------------------------------------
+def open_recording(args, session: str, window_s: float | None, arm_reach_m: float):
+    """A RecordingStream (app `teleop`, recording id = session) with the sinks the Rerun flags
+    ask for, the blueprint as default and the static styling sent. Returns (rec, serve_url)."""
+    import rerun as rr
+
+    from .blueprint import blueprint, styling
+
+    a = args
+    bp = blueprint(arm_reach_m=arm_reach_m, window_s=window_s)
+    rec = rr.RecordingStream(APP_ID, recording_id=session)
+    serve_url = None
+    if getattr(a, "stdout", False):
+        if any(getattr(a, f, None) for f in _FLAGS if f != "stdout"):
+            raise ValueError("--stdout cannot be combined with another Rerun flag")
+        rec.stdout(default_blueprint=bp)
+    else:
+        sinks = []
+        urls: list[str] = []
+        if getattr(a, "spawn", False):
+            if has_display() and not getattr(a, "headless", False):
+                rec.spawn(connect=False)
+                urls.append(DEFAULT_URL)
+            else:
+                print("teleop: --spawn ignored: no display (use --serve or --save)", file=sys.stderr)
+        if getattr(a, "url", None) or getattr(a, "rerun_connect", False):
+            url = a.url or DEFAULT_URL
+            if url not in urls:
+                urls.append(url)
+        sinks += [rr.GrpcSink(u) for u in urls]
+        if getattr(a, "serve", False):
+            srv = rr.GrpcServerSink()
+            sinks.append(srv)
+            serve_url = srv.uri
+        if getattr(a, "save", None):
+            Path(a.save).parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(a.save)))
+        rec.set_sinks(*sinks, default_blueprint=bp)
+        if serve_url is not None:
+            open_browser = has_display() and not getattr(a, "headless", False)
+            rr.serve_web_viewer(connect_to=serve_url, open_browser=open_browser)
+            print(f"teleop: Rerun gRPC server at {serve_url}", file=sys.stderr)
+    rec.send_recording_name(session)
+    for path, arch in styling():
+        rec.log(path, arch, static=True)
+    return rec, serve_url
+
+
+class _Sender:
+    """Drains the rings and the event items into the recording; one call per send period.
+    Runs on the background thread, or in the sender process."""
+
+    def __init__(self, rec, role: str, l1: float, l2: float, arm_period_s: float,
+                 rings: dict[str, Ring], read_items):
+        self.rec = rec
+        self.role = role
+        self.side = role if role in ("master", "slave") else "master"
+        self.l1, self.l2 = l1, l2
+        self.arm = _ArmDecimator(arm_period_s)
+        self.rings = rings
+        self.read_items = read_items  # () -> list of items (see Telemetry._item)
+        self.extra_drops = lambda: 0
+        self.counter_names: dict[str, list] = {}
+        self.last_t = 0.0
+        self.reported_drops = 0
+        self.stats = {"batches": 0, "rows_sent": 0, "max_batch_ms": 0.0, "thread_cpu_s": 0.0,
+                      "errors": 0, "last_error": None}
+
+    def drain(self) -> None:
+        import rerun as rr
+
+        t0 = time.perf_counter()
+        rec = self.rec
+        try:
+            rows = self.rings["rows"].pop()
+            if rows is not None:
+                send_rows(rec, self.side, rows, self.l1, self.l2, self.arm)
+                self.last_t = float(rows[-1, COL["t"]])
+                self.stats["rows_sent"] += len(rows)
+            for d in ("m2s", "s2m"):
+                nr = self.rings[d].pop()
+                if nr is not None:
+                    send_net(rec, d, nr)
+                    self.last_t = max(self.last_t, float(nr[-1, 0]))
+            texts = []
+            for item in self.read_items():
+                if item[0] == "text":
+                    texts.append((item[1], item[2], item[3]))
+                elif item[0] == "counters":
+                    _, t, d, names, vals = item
+                    if self.counter_names.get(d) != names:
+                        rec.log(f"/net/{d}/counters", rr.SeriesLines(names=names), static=True)
+                        self.counter_names[d] = names
+                    rec.send_columns(f"/net/{d}/counters", indexes=[time_column([t])],
+                                     columns=rr.Scalars.columns(scalars=np.array([vals], float)))
+            drops = sum(r.dropped for r in self.rings.values()) + self.extra_drops()
+            if drops > self.reported_drops:
+                texts.append((self.last_t, f"{self.role}: telemetry dropped "
+                              f"{drops - self.reported_drops} rows/events (total {drops}); "
+                              "the control loop was not slowed", "WARN"))
+                self.reported_drops = drops
+            send_events(rec, texts)
+        except Exception as exc:  # never take the station down for a plot
+            self.stats["errors"] += 1
+            if self.stats["last_error"] is None:
+                print(f"teleop: telemetry error (continuing): {exc!r}", file=sys.stderr)
+            self.stats["last_error"] = repr(exc)
+        st = self.stats
+        st["batches"] += 1
+        st["max_batch_ms"] = max(st["max_batch_ms"], (time.perf_counter() - t0) * 1e3)
+        st["thread_cpu_s"] = time.thread_time()
+
+    def finish(self) -> None:
+        self.rec.flush(timeout_sec=10.0)
+        self.rec.disconnect()
+
+
+def _to_other_scheduler() -> None:
+    """Threads and children inherit SCHED_FIFO from a real-time loop: the sender must not."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
 class Telemetry:
     """Rerun logging of one process of a run. Off (every method a no-op) without a Rerun flag.
 
-    `start()` before the loop (opens the sinks, sends styling and the blueprint, starts the
-    sender thread); `tick(row)` once per control tick (role master/slave); `event(t, text)`;
+    `start()` before the loop: opens the sinks, sends styling and the blueprint, starts the
+    sender. `tick(row)` once per control tick (master/slave); `event(t, text)`; `watch(station,
+    pacer)` forwards a station's events and the pacer's overruns without the loop's help;
     `net(t, direction, target_ms, measured_ms)` and `counters(t, direction, stats)` from netem;
-    `close()` after the loop (drains, joins, flushes; the file is complete afterwards).
+    `close()` after the loop: drains, stops the sender, flushes; the file is complete afterwards.
+
+    sender="process" (default for live roles): a child process owns the Rerun recording and
+    reads the rings from shared memory, so the control loop shares no GIL with Rerun's encoding
+    (measured: with a thread, p99 lateness rose from ~10 us to 150-350 us). sender="thread": the
+    same work on a thread in this process.
     """
 
     def __init__(self, args, session: str, role: str, scenario_values: dict, *,
                  send_period_s: float = SEND_PERIOD_S, arm_period_s: float = ARM_PERIOD_S,
-                 ring_rows: int = RING_ROWS, window_s: float | None = 10.0):
+                 ring_rows: int = RING_ROWS, window_s: float | None = 10.0,
+                 sender: str = "process"):
         if role not in ROLES:
             raise ValueError(f"role must be one of {', '.join(ROLES)}, not {role!r}")
+        if sender not in ("process", "thread"):
+            raise ValueError(f"sender must be process or thread, not {sender!r}")
         self.args = args
         self.session = str(session)
         self.role = role
@@ -251,171 +433,212 @@ class Telemetry:
         self.l1 = float(scenario_values.get("arm.l1", 0.5))
         self.l2 = float(scenario_values.get("arm.l2", 0.5))
         self.send_period_s = send_period_s
+        self.arm_period_s = arm_period_s
+        self.ring_rows = ring_rows
         self.window_s = window_s
+        self.sender = "thread" if role == "twin" else sender
         self.enabled = rerun_enabled(args)
-        self.rec = None
+        self.started = False
+        self.rec = None  # thread mode and the twin: the recording lives here
         self.url: str | None = None  # where a viewer can connect (with --serve)
-        self.rows = Ring(len(COLUMNS), ring_rows)
-        self.netrows = {d: Ring(3, ring_rows) for d in ("m2s", "s2m")}
-        self._events: deque = deque()
-        self._events_max = 4096
+        self.stats: dict = {}
         self.events_dropped = 0
-        self._arm = {s: _ArmDecimator(arm_period_s) for s in ("master", "slave")}
+        self._rings = {"rows": Ring(len(COLUMNS), ring_rows), "m2s": Ring(3, ring_rows),
+                       "s2m": Ring(3, ring_rows)}
+        self._items: deque = deque()
+        self._items_max = 4096
+        self._fd: int | None = None  # process mode: the event pipe's write end
+        self._proc = None
+        self._mm = None
+        self._ctrl = None
+        self._sender = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._reported_drops = 0
-        self._last_t = 0.0
+        self._watch_thread: threading.Thread | None = None
+        self._station = None
+        self._pacer = None
         self._closed = False
-        self.stats = {"batches": 0, "rows_sent": 0, "max_batch_ms": 0.0, "thread_cpu_s": 0.0,
-                      "errors": 0, "last_error": None}
-        if not self.enabled:
-            self.tick = _noop
-            self.net = _noop
-            self.event = _noop
-            self.counters = _noop
-        elif role in ("master", "slave"):
-            self.tick = self.rows.push  # the whole per-tick cost: one numpy row copy
+        self._bind()
 
-    def tick(self, row: tuple) -> None:
-        """One control tick's row (columns `shared.station.COLUMNS`); ~1 us, never blocks."""
-        self.rows.push(row)
+    def _bind(self) -> None:
+        """Point tick/net at the current rings (the hot path is one bound method call)."""
+        if not self.enabled:
+            self.tick = self.net = self.event = self.counters = _noop
+            return
+        self.tick = self._rings["rows"].push
+
+    @property
+    def rows(self) -> Ring:
+        return self._rings["rows"]
 
     @property
     def dropped(self) -> int:
-        return self.rows.dropped + sum(r.dropped for r in self.netrows.values()) + self.events_dropped
+        return sum(r.dropped for r in self._rings.values()) + self.events_dropped
 
     # ----- before the loop ------------------------------------------------------------------
     def start(self) -> Telemetry:
-        if not self.enabled or self.rec is not None:
+        if not self.enabled or self.started:
             return self
-        import rerun as rr
-
-        from .blueprint import blueprint, styling
-
-        a = self.args
-        bp = blueprint(arm_reach_m=self.l1 + self.l2, window_s=self.window_s)
-        rec = rr.RecordingStream(APP_ID, recording_id=self.session)
-        if getattr(a, "stdout", False):
-            if any(getattr(a, f, None) for f in _FLAGS if f != "stdout"):
-                raise ValueError("--stdout cannot be combined with another Rerun flag")
-            rec.stdout(default_blueprint=bp)
-        else:
-            sinks = []
-            urls: list[str] = []
-            if getattr(a, "spawn", False):
-                if has_display() and not getattr(a, "headless", False):
-                    rec.spawn(connect=False)
-                    urls.append(DEFAULT_URL)
-                else:
-                    print("teleop: --spawn ignored: no display (use --serve or --save)",
-                          file=sys.stderr)
-            if getattr(a, "url", None) or getattr(a, "rerun_connect", False):
-                url = a.url or DEFAULT_URL
-                if url not in urls:
-                    urls.append(url)
-            sinks += [rr.GrpcSink(u) for u in urls]
-            if getattr(a, "serve", False):
-                srv = rr.GrpcServerSink()
-                sinks.append(srv)
-                self.url = srv.uri
-            if getattr(a, "save", None):
-                Path(a.save).parent.mkdir(parents=True, exist_ok=True)
-                sinks.append(rr.FileSink(str(a.save)))
-            rec.set_sinks(*sinks, default_blueprint=bp)
-            if self.url is not None:
-                open_browser = has_display() and not getattr(a, "headless", False)
-                rr.serve_web_viewer(connect_to=self.url, open_browser=open_browser)
-                print(f"teleop: Rerun gRPC server at {self.url}", file=sys.stderr)
-        rec.send_recording_name(self.session)
-        for path, arch in styling():
-            rec.log(path, arch, static=True)
-        self.rec = rec
-        self._thread = threading.Thread(target=self._run, name=f"telemetry-{self.role}", daemon=True)
-        self._thread.start()
+        self.started = True
+        if self.sender == "process":
+            try:
+                self._start_process()
+            except Exception as exc:  # a station runs without plots rather than not at all
+                print(f"teleop: telemetry sender process failed ({exc!r}); using a thread",
+                      file=sys.stderr)
+                self._cleanup_process()
+                self.sender = "thread"
+        if self.sender == "thread":
+            rec, self.url = open_recording(self.args, self.session, self.window_s,
+                                           self.l1 + self.l2)
+            self.rec = rec
+            self._sender = _Sender(rec, self.role, self.l1, self.l2, self.arm_period_s,
+                                   self._rings, self._pop_items)
+            self._sender.extra_drops = lambda: self.events_dropped
+            self.stats = self._sender.stats
+            self._thread = threading.Thread(target=self._run_thread, daemon=True,
+                                            name=f"telemetry-{self.role}")
+            self._thread.start()
         atexit.register(self.close)
         return self
 
+    def _start_process(self) -> None:
+        import mmap
+        import select
+        import subprocess
+        import tempfile
+
+        ncols = len(COLUMNS)
+        words = shared_words(ncols, self.ring_rows)
+        shm_dir = "/dev/shm" if os.access("/dev/shm", os.W_OK) else None
+        fd, path = tempfile.mkstemp(prefix="teleop-telemetry-", dir=shm_dir)
+        try:
+            os.ftruncate(fd, words * 8)
+            self._mm = mmap.mmap(fd, words * 8)
+        finally:
+            os.close(fd)
+        self._ctrl, rings = map_rings(self._mm, ncols, self.ring_rows)
+        self._ctrl[1] = os.getpid()
+        r_fd, w_fd = os.pipe()
+        os.set_blocking(w_fd, False)
+        cfg = {"mmap": path, "ncols": ncols, "rows": self.ring_rows, "fd": r_fd,
+               "argv": rerun_argv(self.args), "session": self.session, "role": self.role,
+               "l1": self.l1, "l2": self.l2, "window_s": self.window_s,
+               "period": self.send_period_s, "arm_period": self.arm_period_s}
+        import json
+
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "shared.telemetry", "--sender", json.dumps(cfg)],
+                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, pass_fds=(r_fd,), env=env)
+        finally:
+            os.close(r_fd)
+        self._fd = w_fd
+        out = self._proc.stdout
+        ready, _, _ = select.select([out], [], [], 60.0)
+        line = out.readline().decode().strip() if ready else ""
+        os.unlink(path)  # both sides have it mapped; nothing is left behind on a crash
+        if not line.startswith("ready"):
+            raise RuntimeError(f"sender did not start ({line or 'no answer in 60 s'})")
+        url = line.split(" ", 1)[1] if " " in line else "-"
+        self.url = None if url == "-" else url
+        self._rings = rings
+        self._bind()
+
+    def _cleanup_process(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait(5)
+        self._proc = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
     # ----- from the loop (cheap) --------------------------------------------------------------
-    def event(self, t: float, text: str, level: str | None = None) -> None:
-        """A line in /events at sim_time t (violations, safe stops, overruns, watchdog...)."""
-        if len(self._events) >= self._events_max:
+    def _item(self, item: tuple) -> None:
+        if self._fd is not None:  # process mode: one JSON line on a non-blocking pipe
+            import json
+
+            try:
+                os.write(self._fd, (json.dumps(item) + "\n").encode())
+            except (BlockingIOError, BrokenPipeError, OSError):
+                self.events_dropped += 1
+                self._ctrl[2] = self.events_dropped  # the sender reports it
+            return
+        if len(self._items) >= self._items_max:
             self.events_dropped += 1
             return
-        self._events.append(("text", float(t), str(text), level or _event_level(text)))
+        self._items.append(item)
+
+    def _pop_items(self) -> list:
+        out = []
+        while self._items:
+            out.append(self._items.popleft())
+        return out
+
+    def event(self, t: float, text: str, level: str | None = None) -> None:
+        """A line in /events at sim_time t (violations, safe stops, overruns, watchdog...)."""
+        self._item(("text", float(t), str(text), level or _event_level(text)))
 
     def net(self, t: float, direction: str, target_ms: float, measured_ms: float) -> None:
         """netem: one packet's target and measured one-way delay, at its session time t."""
-        self.netrows[direction].push((t, target_ms, measured_ms))
+        self._rings[direction].push((t, target_ms, measured_ms))
 
     def counters(self, t: float, direction: str, stats: dict) -> None:
         """netem: its per-direction counters (received, delivered, lost, ...), ~10 Hz."""
-        if len(self._events) >= self._events_max:
-            self.events_dropped += 1
+        self._item(("counters", float(t), direction, list(stats), [float(x) for x in stats.values()]))
+
+    def watch(self, station=None, pacer=None) -> None:
+        """Forward `station.events` and `pacer.overruns` to /events from a light thread that
+        wakes every 50 ms (the loop itself does nothing for them)."""
+        if not self.enabled:
             return
-        self._events.append(("counters", float(t), direction, dict(stats)))
+        self._station, self._pacer = station, pacer
+        if self._watch_thread is None:
+            self._watch_thread = threading.Thread(target=self._run_watch, daemon=True,
+                                                  name=f"telemetry-watch-{self.role}")
+            self._watch_thread.start()
+
+    def _poll_watched(self, state: dict) -> None:
+        st, pc = self._station, self._pacer
+        if st is not None:
+            ev = st.events
+            n = len(ev)
+            for t, x in ev[state.get("n_ev", 0):n]:
+                self.event(t, x)
+            state["n_ev"] = n
+        if pc is not None:
+            n = pc.overruns
+            old = state.get("n_over", 0)
+            if n > old:
+                t = pc.ticks * st.dt if st is not None else 0.0
+                self.event(t, f"{self.role}: {n - old} overrun(s) (ticks started a period or "
+                           f"more late; {n} in total)", "WARN")
+            state["n_over"] = n
+
+    def _run_watch(self) -> None:
+        _to_other_scheduler()
+        state: dict = {}
+        while not self._stop.wait(0.05):
+            self._poll_watched(state)
+        self._poll_watched(state)
 
     # ----- the sender thread ------------------------------------------------------------------
-    def _run(self) -> None:
-        try:  # threads inherit SCHED_FIFO from a real-time loop thread: this one must not have it
-            if os.sched_getscheduler(0) != os.SCHED_OTHER:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except (AttributeError, OSError):
-            pass
+    def _run_thread(self) -> None:
+        _to_other_scheduler()
         while not self._stop.wait(self.send_period_s):
-            self._drain()
-        self._drain()
-
-    def _drain(self) -> None:
-        import rerun as rr
-
-        t0 = time.perf_counter()
-        rec = self.rec
-        try:
-            rows = self.rows.pop()
-            if rows is not None:
-                side = self.role if self.role in ("master", "slave") else "master"
-                send_rows(rec, side, rows, self.l1, self.l2, self._arm[side])
-                self._last_t = float(rows[-1, COL["t"]])
-                self.stats["rows_sent"] += len(rows)
-            for d, ring in self.netrows.items():
-                nr = ring.pop()
-                if nr is not None:
-                    send_net(rec, d, nr)
-                    self._last_t = max(self._last_t, float(nr[-1, 0]))
-            texts = []
-            while self._events:
-                kind, t, a, b = self._events.popleft()
-                if kind == "text":
-                    texts.append((t, a, b))
-                else:
-                    rec.send_columns(f"/net/{a}/counters",
-                                     indexes=[time_column([t])],
-                                     columns=rr.Scalars.columns(
-                                         scalars=np.array([[float(x) for x in b.values()]])))
-            drops = self.dropped
-            if drops > self._reported_drops:
-                texts.append((self._last_t, f"{self.role}: telemetry dropped "
-                              f"{drops - self._reported_drops} rows/events (total {drops}); "
-                              "the control loop was not slowed", "WARN"))
-                self._reported_drops = drops
-            send_events(rec, texts)
-        except Exception as exc:  # never take the station down for a plot
-            self.stats["errors"] += 1
-            if self.stats["last_error"] is None:
-                print(f"teleop: telemetry error (continuing): {exc!r}", file=sys.stderr)
-            self.stats["last_error"] = repr(exc)
-        dt_ms = (time.perf_counter() - t0) * 1e3
-        st = self.stats
-        st["batches"] += 1
-        st["max_batch_ms"] = max(st["max_batch_ms"], dt_ms)
-        st["thread_cpu_s"] = time.thread_time()
+            self._sender.drain()
+        self._sender.drain()
 
     # ----- offline (the twin) ----------------------------------------------------------------
     def send_trace(self, side: str, trace: np.ndarray) -> None:
         """A whole recorded trace of `side` at once (the offline twin): the same entities."""
         if self.rec is None:
             return
-        send_rows(self.rec, side, trace, self.l1, self.l2, _ArmDecimator(self._arm[side].period_s))
+        send_rows(self.rec, side, trace, self.l1, self.l2, _ArmDecimator(self.arm_period_s))
 
     def send_net_trace(self, direction: str, t: np.ndarray, target_ms: np.ndarray,
                        measured_ms: np.ndarray) -> None:
@@ -425,18 +648,30 @@ class Telemetry:
 
     # ----- after the loop ---------------------------------------------------------------------
     def close(self) -> None:
-        """Drain what is left, stop the thread, flush and close the sinks. Idempotent."""
-        if self._closed or self.rec is None:
+        """Drain what is left, stop the sender, flush and close the sinks. Idempotent."""
+        if self._closed or not self.started:
             self._closed = True
             return
         self._closed = True
         self._stop.set()
+        if self._watch_thread is not None:
+            self._watch_thread.join(timeout=5.0)
         if self._thread is not None:
             self._thread.join(timeout=10.0)
-        try:
-            self.rec.flush(timeout_sec=10.0)
-        finally:
-            self.rec.disconnect()
+            self._sender.finish()
+        if self._proc is not None:
+            import json
+
+            self._ctrl[0] = 1  # the sender drains, flushes, reports and exits
+            try:
+                out, _ = self._proc.communicate(timeout=30.0)
+                for line in out.decode().splitlines():
+                    if line.startswith("stats "):
+                        self.stats = json.loads(line[6:])
+            except Exception:  # noqa: BLE001 - a hung sender must not hang the station
+                self._proc.kill()
+                self._proc.wait(5)
+            self._cleanup_process()
         if self.dropped:
             print(f"teleop: telemetry dropped {self.dropped} rows/events", file=sys.stderr)
 
@@ -445,6 +680,65 @@ class Telemetry:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _sender_main(cfg: dict) -> int:
+    """The sender process: map the rings, open the recording, drain every period until the
+    station closes it (or dies), then flush and report."""
+    import json
+    import mmap
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the station's: it closes us
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    _to_other_scheduler()
+    with open(cfg["mmap"], "r+b") as f:
+        mm = mmap.mmap(f.fileno(), 0)
+    ctrl, rings = map_rings(mm, cfg["ncols"], cfg["rows"])
+    ppid = int(ctrl[1])
+    ap = argparse.ArgumentParser()
+    add_rerun_args(ap)
+    args = ap.parse_args(cfg["argv"])
+    rec, url = open_recording(args, cfg["session"], cfg["window_s"], cfg["l1"] + cfg["l2"])
+    fd = cfg["fd"]
+    os.set_blocking(fd, False)
+    pending = b""
+
+    def read_items() -> list:
+        nonlocal pending
+        while True:
+            try:
+                chunk = os.read(fd, 65536)
+            except BlockingIOError:
+                break
+            if not chunk:
+                break
+            pending += chunk
+        *lines, pending = pending.split(b"\n")
+        return [json.loads(x) for x in lines if x]
+
+    snd = _Sender(rec, cfg["role"], cfg["l1"], cfg["l2"], cfg["arm_period"], rings, read_items)
+    snd.extra_drops = lambda: int(ctrl[2])
+    cpu0 = time.process_time()
+    print(f"ready {url or '-'}", flush=True)
+    period = cfg["period"]
+    due = time.monotonic() + period
+    while not stop.is_set() and not ctrl[0]:
+        now = time.monotonic()
+        if now < due:
+            time.sleep(min(0.02, due - now))  # wake often enough to notice close() at once
+            continue
+        due = max(due + period, now)
+        snd.drain()
+        if os.getppid() != ppid:  # the station died: keep what we have, close the file
+            break
+    snd.drain()
+    snd.finish()
+    # the whole sender process (Rerun's own threads included), from ready to the end
+    st = dict(snd.stats, sender_cpu_s=time.process_time() - cpu0)
+    print("stats " + json.dumps(st), flush=True)
+    return 0
 
 
 # ----- the offline twin ----------------------------------------------------------------------------
@@ -488,3 +782,219 @@ def merge_recordings(paths: list[str | Path], out: str | Path) -> Path:
     cmd = [str(exe) if exe.exists() else "rerun", "rrd", "merge", *map(str, paths), "-o", str(out)]
     subprocess.run(cmd, check=True, capture_output=True, timeout=120)
     return out
+
+
+# ----- teleop demo ---------------------------------------------------------------------------------
+class DemoRecording:
+    """Rerun for `teleop demo`: the flags each child process gets, and one file at the end.
+
+    --save PATH: each process saves its own DIR/<role>/rerun.rrd (a crash of one keeps the
+    others' files intact), and `finish()` merges them into PATH: one recording (same app and
+    recording id), all three processes. --rerun-connect/--url: every child streams there
+    (a viewer or a recorder, possibly on another machine). --spawn: the demo starts one viewer and
+    the children stream to it. --serve: the demo hosts a gRPC server + web viewer
+    (`rerun --serve-web`) that the children stream to, kept until Ctrl-C after the run.
+    """
+
+    def __init__(self, args, out: Path, session: str):
+        self.args = args
+        self.out = Path(out)
+        self.session = session
+        self.enabled = rerun_enabled(args)
+        self.files: list[Path] = []
+        self.server = None
+        self.url = getattr(args, "url", None) or (DEFAULT_URL if getattr(args, "rerun_connect", False)
+                                                  else None)
+
+    def start(self) -> DemoRecording:
+        import subprocess
+
+        a = self.args
+        if not self.enabled:
+            return self
+        if getattr(a, "stdout", False):
+            raise ValueError("--stdout is not supported by teleop demo (three processes)")
+        if getattr(a, "spawn", False) and not getattr(a, "headless", False) and has_display():
+            import rerun as rr
+
+            rr.spawn(connect=False)
+            self.url = self.url or DEFAULT_URL
+        if getattr(a, "serve", False):
+            port = _free_tcp_port()
+            exe = Path(sys.executable).with_name("rerun")
+            cmd = [str(exe) if exe.exists() else "rerun", "--serve-web", "--port", str(port)]
+            self.server = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                           stderr=subprocess.DEVNULL, start_new_session=True)
+            self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+            print(f"teleop demo: Rerun web viewer served, gRPC at {self.url} "
+                  f"(`rerun {self.url}` opens a native viewer on it)", file=sys.stderr)
+        return self
+
+    def argv(self, role: str) -> list[str]:
+        """The Rerun flags for one child (`role` in master, slave, netem)."""
+        if not self.enabled or not _shell_takes_rerun_flags(role):
+            return []
+        out: list[str] = []
+        if getattr(self.args, "save", None):
+            f = self.out / role / "rerun.rrd"
+            self.files.append(f)
+            out += ["--save", str(f)]
+        if self.url:
+            out += ["--url", self.url]
+        return out + ["--headless"]
+
+    def finish(self) -> Path | None:
+        """Merge the children's files into --save (those that exist); returns its path."""
+        save = getattr(self.args, "save", None)
+        done = None
+        if save:
+            files = [f for f in self.files if f.is_file() and f.stat().st_size > 0]
+            if files:
+                done = merge_recordings(files, save)
+                print(f"teleop demo: one Rerun recording ({self.session!r}, "
+                      f"{len(files)} processes) in {save}", file=sys.stderr)
+        if self.server is not None:
+            import signal
+
+            if sys.stdin is not None and sys.stdin.isatty():
+                print("teleop demo: serving the recording; Ctrl-C to stop", file=sys.stderr)
+                try:
+                    self.server.wait()
+                except KeyboardInterrupt:
+                    pass
+            try:
+                os.killpg(self.server.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self.server.wait(5)
+        return done
+
+
+def _shell_takes_rerun_flags(role: str) -> bool:
+    """Whether a process shell's parser has the Rerun flags (found in its source, without
+    importing the shell: shared imports no shell)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("netem" if role == "netem" else f"{role}_station")
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    if role != "netem":
+        return True  # the stations take them through shared/live.py
+    return any("add_rerun_args(" in f.read_text(errors="replace")
+               for d in spec.submodule_search_locations for f in Path(d).glob("*.py"))
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ----- benchmark -----------------------------------------------------------------------------------
+BENCH_MODES = ("off", "thread", "process")
+
+
+def bench_loop(values: dict, seconds: float = 3.0, blocks: int = 2, modes=BENCH_MODES,
+               role: str = "master") -> list[dict]:
+    """The 1 kHz loop of a live station (Pacer + Station.step, no network) in alternating blocks
+    with telemetry off, on with a sender thread, and on with a sender process (saving to a
+    temporary file), so all see the same machine load.
+
+    Per block: tick lateness p50/p99/p99.9/max, overruns, the cost of `tick()` as the loop sees
+    it, and the sender's CPU as a fraction of the block's wall time (thread: that Python
+    thread; process: the whole sender process, Rerun's own threads included).
+    """
+    import gc
+    import tempfile
+
+    from .pacing import Pacer, set_timer_slack_ns, try_realtime
+    from .station import Station
+
+    v = dict(values)
+    v["run.duration_s"] = float(seconds)
+    set_timer_slack_ns(1)
+    tmp = tempfile.mkdtemp(prefix="teleop-bench-")
+    ap = argparse.ArgumentParser()
+    add_rerun_args(ap)
+    results = []
+    sched = try_realtime() if v.get("live.realtime", True) else "SCHED_OTHER"
+    for b in range(blocks * len(modes)):
+        mode = modes[b % len(modes)]
+        args = ap.parse_args([] if mode == "off" else ["--save", os.path.join(tmp, f"b{b}.rrd")])
+        st = Station(role, v, record=False)
+        n = st.n_ticks
+        tel = Telemetry(args, f"bench-{os.getpid()}", role, v,
+                        sender="thread" if mode == "off" else mode).start()
+        pacer = Pacer(st.dt, spin_s=v.get("live.spin_s", 150e-6), capacity=n)
+        tel.watch(st, pacer)
+        cost = np.zeros(n)
+        tick, step, wait, clock = tel.tick, st.step, pacer.wait, time.perf_counter_ns
+        pacer.prepare()
+        cpu0 = tel.stats.get("thread_cpu_s", 0.0)
+        w0 = time.perf_counter()
+        pacer.start()
+        for k in range(n):
+            wait(k)
+            step(k, (), 0)
+            c0 = clock()
+            tick(st.last_row)
+            cost[k] = clock() - c0
+        wall = time.perf_counter() - w0
+        tel.close()
+        gc.unfreeze()
+        if mode == "thread":
+            cpu = tel.stats["thread_cpu_s"] - cpu0
+        elif mode == "process":
+            cpu = tel.stats.get("sender_cpu_s", float("nan"))
+        else:
+            cpu = 0.0
+        s = pacer.stats()
+        lat = s["tick_lateness_s"]
+        results.append({
+            "telemetry": mode, "ticks": n, "scheduler": sched,
+            "lateness_us": {k: lat[k] * 1e6 for k in ("p50", "p99", "p999", "max")},
+            "overruns": s["overruns"], "overrun_fraction": s["overrun_fraction"],
+            "tick_call_us": {"p50": float(np.percentile(cost, 50)) / 1e3,
+                             "p99": float(np.percentile(cost, 99)) / 1e3,
+                             "max": float(cost.max()) / 1e3},
+            "sender_cpu_fraction": cpu / wall, "dropped": tel.dropped,
+            "batches": tel.stats.get("batches", 0),
+        })
+    for f in Path(tmp).glob("*.rrd"):
+        f.unlink()
+    Path(tmp).rmdir()
+    return results
+
+
+def format_bench(results: list[dict]) -> str:
+    lines = ["telemetry  ticks  lateness p50 / p99 / p99.9 / max (us)   overruns      "
+             "tick() p50 / p99 / max (us)   sender CPU  dropped"]
+    for r in results:
+        la, tc = r["lateness_us"], r["tick_call_us"]
+        lines.append(
+            f"{r['telemetry']:9}  {r['ticks']:5}  {la['p50']:7.1f} / {la['p99']:7.1f} / "
+            f"{la['p999']:7.1f} / {la['max']:8.1f}   {r['overruns']:4} ({r['overrun_fraction']:.2%})"
+            f"   {tc['p50']:5.2f} / {tc['p99']:5.2f} / {tc['max']:7.2f}       "
+            f"{r['sender_cpu_fraction']:6.1%}  {r['dropped']}")
+    lines.append(f"scheduler: {results[0]['scheduler']}; sender CPU: thread = its Python thread, "
+                 "process = the whole sender process")
+    return "\n".join(lines)
+
+
+def telemetry_tick_cost(scenario_name: str = "paper-damping", seconds: float = 3.0,
+                        blocks: int = 2) -> list[dict]:
+    """Print and return `bench_loop` for a scenario (also `python -m shared.telemetry`)."""
+    from . import scenario
+
+    res = bench_loop(scenario.load(scenario_name, []).values, seconds, blocks)
+    print(format_bench(res))
+    return res
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--sender":
+        import json
+
+        sys.exit(_sender_main(json.loads(sys.argv[2])))
+    res = telemetry_tick_cost(*(sys.argv[1:2] or ["paper-damping"]))

@@ -181,21 +181,36 @@ def test_ring_is_bounded_and_counts_drops():
     assert r.pop()[:, 0].tolist() == [99] and r.pop() is None
 
 
-def run_station(tel: Telemetry, role: str, values: dict, ticks: int) -> Station:
+def run_station(tel: Telemetry, role: str, values: dict, ticks: int, hook=None) -> Station:
     st = Station(role, values)
+    tel.watch(st)
     for k in range(ticks):
         st.step(k, ())
         tel.tick(st.last_row)
+        if hook is not None:
+            hook(k, st)
         if k % 200 == 199:
-            time.sleep(0.03)  # let the sender thread run a few batches, as in a paced loop
+            time.sleep(0.03)  # let the sender run a few batches, as in a paced loop
     return st
 
 
-def test_live_ticks_all_arrive_with_events_and_net(tmp_path):
+@pytest.mark.parametrize("sender", ["process", "thread"])
+def test_live_ticks_all_arrive_with_events_and_net(tmp_path, sender):
     sc = scenario.load("paper-damping", ["run.duration_s=1.5"])
     path = tmp_path / "live.rrd"
-    tel = Telemetry(parse("--save", str(path)), "live-test", "master", sc.values).start()
-    st = run_station(tel, "master", sc.values, 1500)
+    tel = Telemetry(parse("--save", str(path)), "live-test", "master", sc.values,
+                    sender=sender).start()
+    assert tel.sender == sender
+
+    def hook(k, st):
+        if k == 700:  # a real station event, picked up by watch() without the loop's help
+            st.enter_safe_stop(st.k * st.dt, "test reason")
+        if k % 10 == 0:  # what netem would log (here from the same process, for the test)
+            tel.net(k * 1e-3, "m2s", 50.0, 50.0 + k * 1e-3)
+        if k == 1000:
+            tel.counters(1.0, "s2m", {"received": 10, "delivered": 9, "lost": 1})
+
+    st = run_station(tel, "master", sc.values, 1500, hook)
     tel.event(0.25, "master: funnel violated (test line)")
     tel.close()
     assert tel.dropped == 0 and tel.stats["errors"] == 0 and tel.stats["batches"] >= 3
@@ -205,7 +220,13 @@ def test_live_ticks_all_arrive_with_events_and_net(tmp_path):
     assert len(q) == 1500 and np.array_equal(q, tr[:, [COL["q1"], COL["q2"]]])
     assert np.array_equal(ents["/master/q"]["tc"]["Scalars:scalars"],
                           np.round(tr[:, COL["t"]] * 1e9).astype(np.int64))
-    assert ents["/events"]["v"] == [("master: funnel violated (test line)", "WARN")]
+    ev = sorted(zip(ents["/events"]["t"], ents["/events"]["v"]))
+    assert [v for _, v in ev] == [("master: funnel violated (test line)", "WARN"),
+                                  ("master: safe stop (test reason)", "WARN")]
+    assert abs(ev[1][0] - 0.7) < 1e-9
+    net = np.array(ents["/net/m2s/delay_ms"]["v"])
+    assert net.shape == (150, 2) and np.allclose(net[:, 1] - net[:, 0], np.arange(0, 1500, 10) * 1e-3)
+    assert ents["/net/s2m/counters"]["v"] == [[10.0, 9.0, 1.0]]
     assert "/slave/q" not in ents or not len(ents["/slave/q"]["t"])
 
 
@@ -247,15 +268,15 @@ os.kill(os.getpid(), signal.SIGKILL)
 """
 
 
-@pytest.mark.filterwarnings("ignore:RRD file has no footer")
-def test_killed_writer_leaves_a_readable_file(tmp_path):
+def test_killed_station_leaves_a_complete_file(tmp_path):
     path = tmp_path / "crash.rrd"
     r = subprocess.run([sys.executable, "-c", CRASH_CHILD, str(path)], cwd=ROOT, timeout=60,
                        capture_output=True, text=True)
     assert r.returncode == -signal.SIGKILL and "killing" in r.stdout, r.stderr
-    ents = read_entities(path)  # no footer: the streaming reader still reads it
-    n = len(ents["/slave/q"]["t"])
-    assert 900 <= n <= 1000, n  # everything sent before the kill (the last batch may be lost)
+    ents = read_entities(path)
+    # the sender process outlives the station, drains the shared ring and closes the file
+    assert len(ents["/slave/q"]["t"]) == 1000
+    RrdReader(path).store()  # complete, footer included
 
 
 def test_two_processes_one_session_one_recording(tmp_path):

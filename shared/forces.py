@@ -55,11 +55,16 @@ def operator_model(values: dict, arm: ArmParams) -> ExternalTorque:
     if kind == "push":
         return push(arm, values["operator.push_peak_n"], values["operator.push_rise_s"],
                     values["operator.push_fall_s"])
+    if kind == "virtual-hand":
+        from .operator import virtual_hand
+
+        return virtual_hand(values, arm)
     return no_force
 
 
 def environment_model(values: dict, arm: ArmParams) -> ExternalTorque:
     kind = values["environment.kind"]
-    if kind == "damping":
+    # wall, box, spring-surface act through the pymunk plant's contact; this is their joint part
+    if kind == "damping" or (kind != "none" and values.get("environment.add_damping", False)):
         return damping(values["environment.damping"])
     return no_force

@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from .schema import ConfigError, Field, all_non_negative, all_positive, non_negative, positive
+from .environment import CONTACT_KINDS, check_placement
+from .operator import waypoint_error
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 PI = math.pi
@@ -44,7 +46,14 @@ def _fields() -> dict[str, Field]:
         "run.dq_limit_rad_s": F("float", 200.0, "divergence: |dq| beyond this, rad/s",
                                 check=positive),
         # arm (both arms identical, SPEC §1)
-        "arm.engine": F("str", "analytic", "plant model", choices=("analytic",)),
+        "arm.engine": F("str", "analytic", "plant model of both arms: the analytic (1), or the "
+                        "same point masses as pymunk bodies (needed for a contact environment)",
+                        choices=("analytic", "pymunk")),
+        "arm.pymunk_iterations": F("int", 30, "pymunk: solver iterations per sub-step",
+                                   check=positive),
+        "arm.pymunk_moment": F("float", 3e-5, "pymunk: moment of inertia of each point mass "
+                               "about itself, kg m^2 (pymunk needs > 0; adds to M(q))",
+                               check=positive),
         "arm.m1": F("float", 1.0, "mass at the tip of link 1, kg", check=positive),
         "arm.m2": F("float", 1.0, "mass at the tip of link 2, kg", check=positive),
         "arm.l1": F("float", 0.5, "length of link 1, m", check=positive),
@@ -67,16 +76,54 @@ def _fields() -> dict[str, Field]:
                       length=2),
         # operator (master side) and environment (slave side), SPEC §2
         "operator.kind": F("str", "damping", "force the operator applies to the master",
-                           choices=("damping", "push", "none")),
+                           choices=("damping", "push", "virtual-hand", "none")),
+        "operator.waypoints": F("any", [], "virtual-hand: the target's path, a list of [t, x, y] "
+                                "(s, m, m) with t increasing; it starts at the master's tip at "
+                                "master.q0, reaches each point at its t in a straight line, then "
+                                "holds the last ([] = hold the start)",
+                                check=waypoint_error),
+        "operator.hand_stiffness": F("float", 300.0, "virtual-hand: K of F_h = K (x_d - x) + "
+                                     "B (v_d - v), N/m", check=non_negative),
+        "operator.hand_damping": F("float", 20.0, "virtual-hand: B, N s/m", check=non_negative),
+        "operator.hand_max_force_n": F("float", 30.0, "virtual-hand: |F_h| is clipped to this, "
+                                       "N (0 = no limit)", check=non_negative),
         "operator.damping": F("floats", [10.0, 10.0], "D_m of F_h = -D_m dq_m, N m s/rad",
                               length=2, check=all_non_negative),
         "operator.push_peak_n": F("float", 10.0, "push: peak tip force in +Y, N"),
         "operator.push_rise_s": F("float", 1.0, "push: linear rise 0 -> peak, s", check=positive),
         "operator.push_fall_s": F("float", 1.0, "push: linear fall peak -> 0, s", check=positive),
-        "environment.kind": F("str", "damping", "force the remote environment applies to the slave",
-                              choices=("damping", "none")),
+        "environment.kind": F("str", "damping", "force the remote environment applies to the slave "
+                              "(wall, box, spring-surface: pymunk contact, need arm.engine = "
+                              "'pymunk')", choices=("damping", "none") + CONTACT_KINDS),
         "environment.damping": F("floats", [10.0, 10.0], "D_s of F_e = D_s dq_s, N m s/rad",
                                  length=2, check=all_non_negative),
+        "environment.add_damping": F("bool", False, "wall, box, spring-surface: also apply the "
+                                     "paper's damping F_e = D_s dq_s (environment.damping)"),
+        "environment.wall": F("floats", [0.3, 0.55, 1.1, 0.55], "wall, spring-surface: the "
+                              "surface as a segment [ax, ay, bx, by], m", length=4),
+        "environment.wall_thickness_m": F("float", 0.02, "wall, spring-surface: thickness of the "
+                                          "segment, m", check=positive),
+        "environment.wall_friction": F("float", 0.2, "wall, spring-surface: Coulomb friction "
+                                       "coefficient tip-surface", check=non_negative),
+        "environment.spring_stiffness": F("float", 2000.0, "spring-surface: stiffness along the "
+                                          "normal, N/m", check=positive),
+        "environment.spring_damping": F("float", 20.0, "spring-surface: damping along the "
+                                        "normal, N s/m", check=non_negative),
+        "environment.spring_mass_kg": F("float", 0.05, "spring-surface: mass of the moving "
+                                        "surface, kg", check=positive),
+        "environment.floor_y": F("float", 0.35, "box: height of the floor's top, m"),
+        "environment.box_x": F("float", 0.55, "box: x of the box's centre at t = 0, m"),
+        "environment.box_size": F("floats", [0.1, 0.1], "box: width and height, m", length=2,
+                                  check=all_positive),
+        "environment.box_mass_kg": F("float", 1.0, "box: mass, kg", check=positive),
+        "environment.box_friction": F("float", 0.3, "box: Coulomb friction coefficient with the "
+                                      "floor (and with the tip)", check=non_negative),
+        "environment.tip_radius_m": F("float", 0.01, "pymunk: radius of the slave's tip circle, "
+                                      "the only part of the arm that collides, m", check=positive),
+        "environment.fe_filter_hz": F("float", 0.0, "recorded F_e (trace fe_x, fe_y): tick "
+                                      "average, then a first-order low-pass at this cut-off, Hz "
+                                      "(0 = tick average only); the dynamics use the raw contact",
+                                      check=non_negative),
         # controller, SPEC §5-6
         "controller.kind": F("str", "ppc", "control law of both stations",
                              choices=("ppc", "af35", "af_consistent", "pd")),
@@ -328,3 +375,4 @@ def _cross_checks(v: dict[str, Any]) -> None:
                     f"|e_{j + 1}(0)| = |master.q0[{j}] - slave.q0[{j}]| = {abs(e):.4g} rad is not "
                     f"inside the funnel rho(0) = funnel.rho0 = {rho0:.4g}",
                 )
+    check_placement(v)  # contact environment: engine, and not starting inside it

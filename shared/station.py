@@ -13,13 +13,14 @@ import math
 import numpy as np
 
 from . import wire
-from .arm import AnalyticPlant, ArmParams, gravity
+from .arm import ArmParams, gravity
 from .control.af35 import AF35
 from .control.base import AdaptiveFuzzy, Controller, PeerState
 from .control.funnel import Funnel
 from .control.fuzzy import FuzzyBasis
 from .control.pd import PD
 from .control.ppc import PPC, AFConsistent
+from .environment import EXTRA_COLUMNS, TraceExtras, make_plant
 from .forces import environment_model, operator_model
 
 N_DOF = 2
@@ -30,7 +31,7 @@ PEER = {"master": "slave", "slave": "master"}
 COLUMNS = (
     "t", "q1", "q2", "dq1", "dq2", "ddq1", "ddq2", "tau1", "tau2", "ext1", "ext2",
     "e1", "e2", "rho", "eps1", "eps2", "theta", "W_norm", "clamp1", "clamp2", "peer_t", "safe",
-)
+) + EXTRA_COLUMNS  # tip_x, tip_y, fe_x, fe_y, fh_x, fh_y, gap, env_x, env_y: environment.py
 COL = {name: i for i, name in enumerate(COLUMNS)}
 
 
@@ -86,9 +87,10 @@ class Station:
         self.dt = 1.0 / values["run.rate_hz"]
         self.n_ticks = int(round(values["run.duration_s"] * values["run.rate_hz"]))
         self.arm = arm_params(values)
-        self.plant = AnalyticPlant(self.arm, values[f"{role}.q0"], values["run.substep_s"])
+        self.plant = make_plant(role, values, self.arm)  # arm.engine: analytic | pymunk
         self.ctrl = make_controller(role, values, self.arm)
         self.ext = (operator_model if role == "master" else environment_model)(values, self.arm)
+        self.extras = TraceExtras(role, values, self.arm, self.plant, self.ext)
         self.tau_max = values["safety.tau_max_nm"]
         self.q_limit = values["run.q_limit_rad"]
         self.dq_limit = values["run.dq_limit_rad_s"]
@@ -192,7 +194,7 @@ class Station:
         row = (t, q[0], q[1], dq[0], dq[1], ddq[0], ddq[1], tau[0], tau[1], ext[0], ext[1],
                ctrl.e[0], ctrl.e[1], ctrl.rho, ctrl.eps[0], ctrl.eps[1], ctrl.theta, ctrl.W_norm,
                float(ctrl.clamped[0]), float(ctrl.clamped[1]), self.peer_t,
-               float(self.safe_reason is not None))
+               float(self.safe_reason is not None)) + self.extras(t, q, dq)
         self.last_row = row
         if self.trace is not None and self.rows < self.n_ticks:
             self.trace[self.rows] = row

@@ -324,6 +324,12 @@ class Relay:
 
 
 def _loopback_only(conf) -> bool:
+    """True if the configuration names endpoints and every one is on loopback (Zenoh's default
+    "any port" listeners, `...:0`, are not counted: nobody can be told to connect to them)."""
+    try:
+        mode = json.loads(conf.get_json("mode")) or "peer"
+    except Exception:  # noqa: BLE001
+        mode = "peer"
     eps: list[str] = []
     for key in ("listen/endpoints", "connect/endpoints"):
         try:
@@ -331,18 +337,11 @@ def _loopback_only(conf) -> bool:
         except Exception:  # noqa: BLE001
             continue
         if isinstance(v, dict):
-            for x in v.values():
-                eps.extend(x or [])
-        elif isinstance(v, list):
-            eps.extend(v)
-    explicit = [e for e in eps if not e.endswith(":0")]  # Zenoh's default "any port" listeners
-    if not explicit:
+            v = v.get(mode) or []
+        eps.extend(e for e in v if isinstance(e, str) and not e.endswith(":0"))
+    if not eps:
         return False
-    for e in eps:
-        addr = e.split("/", 1)[-1]
-        if not addr.startswith(LOOPBACK):
-            return False
-    return True
+    return all(e.split("/", 1)[-1].startswith(LOOPBACK) for e in eps)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -203,10 +203,10 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
 
 
-def _find(ref: str, folder: Path | None, what: str) -> Path:
+def _find(ref: str, folder: Path | None, what: str, presets: bool = True) -> Path:
     """A preset name or a file path (relative to `folder`, then the working directory)."""
     p = Path(ref)
-    looks_like_file = ref.endswith(".toml") or "/" in ref or p.exists()
+    looks_like_file = not presets or ref.endswith(".toml") or "/" in ref or p.exists()
     if not looks_like_file:
         if ref in preset_names():
             return PRESET_DIR / f"{ref}.toml"
@@ -264,6 +264,10 @@ def load_profile(ref: str, folder: Path | None = None, what: str = "network.prof
             tgt["params"][name] = _check(loc.where(table, name), name, v)
             if name == "trace":
                 tgt["folder"] = path.parent
+        loop_s, frames = tgt["params"].get("loop_s", 0.0), tgt["keyframes"]
+        if loop_s and frames and loop_s <= frames[-1]["t_s"]:
+            raise ConfigError(loc.where(table, "loop_s"), f"must exceed the last keyframe's t_s "
+                              f"({frames[-1]['t_s']!r}), got {loop_s!r}")
     return out
 
 
@@ -295,10 +299,7 @@ def _check_keyframes(loc: _Located, table: str, frames: Any) -> list[dict]:
 def load_trace(ref: str, folder: Path | None, what: str) -> dict[str, list[float]]:
     """A CSV trace `t_s, delay_ms[, lost]` (header optional, '#' comments) ->
     {"t": [s], "delay_s": [s], "lost": [0/1] (if the column exists)}. Errors name FILE:LINE."""
-    path = _find(ref, folder, what) if ref.endswith(".csv") or "/" in ref or Path(ref).exists() \
-        else None
-    if path is None:
-        raise ConfigError(what, f"expected a CSV file, got {ref!r}")
+    path = _find(ref, folder, what, presets=False)
     t, delay, lost = [], [], []
     ncols = None
     text = path.read_text()

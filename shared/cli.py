@@ -125,6 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_args(p, optional=True)
     p.add_argument("--repeat", type=int, default=3)
     p.set_defaults(func=cmd_bench)
+
+    from .netem_bench import add_netem_commands  # teleop profile list|show, teleop bench-netem
+
+    add_netem_commands(sub)
     return ap
 
 

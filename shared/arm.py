@@ -155,8 +155,18 @@ class AnalyticPlant:
         """Integrate over [t, t + dt]: `acceleration` inlined (the hot loop of the emulator).
 
         Returns (ddq(t), ext(t)): the acceleration and the external torque at the tick's start,
-        which the first sub-step computes anyway.
+        which the first sub-step computes anyway. A state that blows up inside the tick (inf,
+        then a math domain error) becomes NaN, for the station's divergence check to report.
         """
+        try:
+            return self._advance(t, dt, tau, ext_fn)
+        except (ValueError, OverflowError, ZeroDivisionError):
+            nan = math.nan
+            self.q = [nan, nan]
+            self.dq = [nan, nan]
+            return ((nan, nan), (nan, nan))
+
+    def _advance(self, t: float, dt: float, tau, ext_fn):
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n
         p = self.p

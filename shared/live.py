@@ -232,7 +232,9 @@ def run(role: str, args) -> int:
               f"the --connect endpoint?) within live.start_timeout_s", file=sys.stderr)
         return 1
     with zs:
-        pub = bus.declare_state_publisher(zs, bus.state_key(session, role, "tx"))
+        # no warm-up put: netem would relay it into the run as a bad packet (and the first put
+        # measured 28 us here, not slow)
+        pub = bus.declare_state_publisher(zs, bus.state_key(session, role, "tx"), warm=False)
         inbox = bus.RingInbox(zs, rx_key)
         hello = _hello_payload(role, sc)
         qs = [zs.declare_queryable(key(session, role, "hello"),

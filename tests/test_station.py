@@ -50,3 +50,12 @@ def test_divergence_is_detected_and_the_station_stops():
     assert st.diverged_at_s is not None and st.diverged_at_s > 0
     assert "diverged" in st.stopped_reason
     assert st.safe_stops and st.safe_stops[0]["reason"] == "diverged"
+
+
+def test_a_state_that_blows_up_inside_a_tick_is_reported_as_divergence_not_a_crash():
+    v = scenario.load("paper-damping", ["run.q_limit_rad=1e300", "run.dq_limit_rad_s=1e300"]).values
+    st = Station("master", v)
+    st.plant.dq = [1e200, 1e200]  # overflows to inf within the sub-steps, then cos(inf) fails
+    st.step(0, [])
+    assert st.diverged_at_s == st.dt
+    assert st.stopped_reason == "diverged: non-finite state"

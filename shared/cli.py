@@ -83,6 +83,24 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    return run_demo(args)
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import run_sweep
+
+    return run_sweep(args)
+
+
+def cmd_bench_loop(args) -> int:
+    from .demo import bench_loop
+
+    return bench_loop(args)
+
+
 def cmd_bench(args) -> int:
     from . import scenario, twin
 
@@ -121,6 +139,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="JSON instead of TOML")
     p.set_defaults(func=cmd_show)
 
+    p = sub.add_parser("demo", help="netem, slave and master as three local processes; one "
+                       "summary per station")
+    add_scenario_args(p, optional=True)
+    p.add_argument("--duration", type=float, default=None, help="run.duration_s, s")
+    p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    p.add_argument("--session", default=None, help="session name (default: demo-<pid>)")
+    p.add_argument("--transport", choices=("udp", "tcp"), default="udp",
+                   help="Zenoh transport between the processes (default: udp)")
+    p.add_argument("--direct", action="store_true", help="no netem: stations connect directly")
+    add_rerun_args(p)  # --save X.rrd: one recording of all three processes
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("sweep", help="the twin over a grid of overrides; prints a table")
+    add_scenario_args(p)
+    p.add_argument("--grid", dest="grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   type=lambda s: "grid:" + s,
+                   help="values of one key (TOML each); several --grid make a product")
+    p.add_argument("--pair", dest="grid", action="append", metavar="KEY=V1,V2,...",
+                   type=lambda s: "pair:" + s,
+                   help="varies element-wise with the --grid before it")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--csv", default=None, help="also write every metric to this CSV file")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("bench-loop", help="benchmark: both stations live at run.rate_hz; tick "
+                       "lateness, overruns, CPU per process")
+    add_scenario_args(p, optional=True)
+    p.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
+    p.add_argument("--session", default=None)
+    p.add_argument("--transport", choices=("udp", "tcp"), default="udp")
+    p.add_argument("--direct", action="store_true", help="no netem")
+    p.set_defaults(func=cmd_bench_loop)
+
     p = sub.add_parser("bench", help="benchmark: simulated seconds per wall second of `sim`")
     add_scenario_args(p, optional=True)
     p.add_argument("--repeat", type=int, default=3)
@@ -129,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .netem_bench import add_netem_commands  # teleop profile list|show, teleop bench-netem
 
     add_netem_commands(sub)
+    from .bench_plant import add_bench_plant_command  # teleop bench-plant
+
+    add_bench_plant_command(sub)
     return ap
 
 

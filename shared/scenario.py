@@ -166,6 +166,22 @@ def _fields() -> dict[str, Field]:
                                check=non_negative),
         "safety.hold_damping": F("float", 5.0, "safe stop: damping of the hold law "
                                  "tau = G(q) - b dq, N m s/rad", check=non_negative),
+        "safety.watchdog_s": F("float", 0.0, "safe stop when no new peer packet for this long, s "
+                               "(0 = the nominal delay towards this station + "
+                               "safety.watchdog_margin_s)", check=non_negative),
+        "safety.watchdog_margin_s": F("float", 0.3, "margin over the nominal delay of the "
+                                      "automatic watchdog, s", check=positive),
+        "safety.on_watchdog": F("str", "resume", "after a watchdog safe stop: 'resume' when "
+                                "packets come back, or 'end' the run",
+                                choices=("resume", "end")),
+        # live processes only (ignored by the offline twin)
+        "live.start_delay_s": F("float", 0.5, "the session starts this long after the handshake",
+                                check=positive),
+        "live.start_timeout_s": F("float", 60.0, "give up if the peer is not found within this",
+                                  check=positive),
+        "live.spin_s": F("float", 150e-6, "pacer: spin this long before each deadline, s",
+                         check=non_negative),
+        "live.realtime": F("bool", True, "try SCHED_FIFO for the control loop (falls back)"),
     }
     from .profiles import NETWORK_FIELDS  # the network section belongs to the channel model
 

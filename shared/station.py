@@ -22,6 +22,7 @@ from .control.pd import PD
 from .control.ppc import PPC, AFConsistent
 from .environment import EXTRA_COLUMNS, TraceExtras, make_plant
 from .forces import environment_model, operator_model
+from .profiles import nominal_delay_s
 
 N_DOF = 2
 ROLES = ("master", "slave")
@@ -114,6 +115,12 @@ class Station:
         self.diverged_at_s: float | None = None
         self.stopped_reason: str | None = None
         self.events: list[tuple[float, str]] = []
+        inbound = "s2m" if role == "master" else "m2s"
+        wd = values["safety.watchdog_s"]
+        self.watchdog_s = wd if wd > 0 else (nominal_delay_s(values, inbound)
+                                             + values["safety.watchdog_margin_s"])
+        self.on_watchdog = values["safety.on_watchdog"]
+        self.last_rx_t = 0.0  # session time of the last new peer packet (t = 0 before any)
         self.trace = np.full((self.n_ticks, len(COLUMNS)), np.nan) if record else None
         self.rows = 0
         self._flags = 0
@@ -168,8 +175,10 @@ class Station:
         """One control tick at t = k / rate_hz; returns the packet to send to the peer."""
         t = k * self.dt
         self.k = k
+        seq_before = self.peer_seq
         for buf in inbox:
             self.receive(buf)
+        self._watchdog(t, self.peer_seq != seq_before)
         pl = self.plant
         q = (pl.q[0], pl.q[1])
         dq = (pl.dq[0], pl.dq[1])
@@ -205,6 +214,17 @@ class Station:
         self.seq += 1
         self._check_divergence(t + self.dt)
         return pkt
+
+    def _watchdog(self, t: float, fresh: bool) -> None:
+        """Safe stop after `watchdog_s` of session time without a new peer packet; resume or end."""
+        if fresh:
+            self.last_rx_t = t
+            if self.safe_reason == "watchdog" and self.on_watchdog == "resume":
+                self.leave_safe_stop(t)
+        elif t - self.last_rx_t > self.watchdog_s and self.safe_reason is None:
+            self.enter_safe_stop(t, "watchdog")
+            if self.on_watchdog == "end" and self.stopped_reason is None:
+                self.stopped_reason = "watchdog"
 
     def _check_divergence(self, t: float) -> None:
         if self.diverged_at_s is not None:

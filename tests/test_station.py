@@ -59,3 +59,31 @@ def test_a_state_that_blows_up_inside_a_tick_is_reported_as_divergence_not_a_cra
     st.step(0, [])
     assert st.diverged_at_s == st.dt
     assert st.stopped_reason == "diverged: non-finite state"
+
+
+def test_the_watchdog_holds_the_arm_after_nominal_delay_plus_margin_and_resumes():
+    v = scenario.load("paper-damping", ["network.s2m.delay_s=0.1"]).values
+    st = Station("master", v)
+    assert st.watchdog_s == 0.1 + 0.3
+    k = 0
+    while not st.safe_stops and k < 2000:
+        st.step(k, [slave_packet(k, t=k * st.dt)] if k < 100 else [])
+        k += 1
+    # last packet at tick 99 (t = 0.099 s): safe stop once more than 0.4 s have passed
+    assert st.safe_stops == [{"at_s": 0.5, "reason": "watchdog"}]
+    assert st.ctrl.frozen
+    row = st.recorded()[-1]
+    assert row[COL["safe"]] == 1.0
+    st.step(k, [slave_packet(1000, t=k * st.dt)])  # packets are back: resume
+    assert st.safe_reason is None and not st.ctrl.frozen
+    assert any("resumed" in text for _, text in st.events)
+
+
+def test_the_watchdog_can_end_the_run():
+    v = scenario.load("paper-damping", ["safety.on_watchdog=end", "safety.watchdog_s=0.05"]).values
+    st = Station("slave", v)
+    for k in range(100):
+        st.step(k, [])
+        if st.stopped:
+            break
+    assert st.stopped_reason == "watchdog" and k == 51

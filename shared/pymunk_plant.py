@@ -28,11 +28,30 @@ import math
 
 import pymunk
 
-from .arm import ArmParams, acceleration, disturbance_torque, friction_torque
+from .arm import ArmParams, acceleration
 
 # collision types
 TIP = 1
 ENV = 2
+
+try:  # pymunk's own cffi handle: ~3x cheaper than the Body properties in the sub-step loop
+    from pymunk._chipmunk_cffi import lib as _cp
+
+    _FAST = (_cp.cpBodyGetAngle, _cp.cpBodyGetAngularVelocity, _cp.cpBodySetTorque)
+except (ImportError, AttributeError):  # pragma: no cover - another pymunk layout
+    _FAST = None
+
+
+def _get_angle(b):
+    return b.angle
+
+
+def _get_angular_velocity(b):
+    return b.angular_velocity
+
+
+def _set_torque(b, x):
+    b.torque = x
 
 
 class PymunkPlant:
@@ -49,6 +68,7 @@ class PymunkPlant:
                  point_moment: float = 3e-5, tip_radius_m: float = 0.01,
                  tip_friction: float = 1.0, environment=None, fe_filter_hz: float = 0.0):
         self.p = params
+        self.blown = False  # the state went non-finite: q and dq read NaN
         self.substep_s = float(substep_s)
         self.environment = environment
         self.fe_filter_hz = float(fe_filter_hz)
@@ -63,6 +83,7 @@ class PymunkPlant:
         b2 = pymunk.Body(params.m2, point_moment)
         b2.center_of_gravity = (params.l2, 0.0)
         self.b1, self.b2 = b1, b2
+        self._lib = _FAST if hasattr(b1, "_body") else None  # None: use the properties
         j0 = pymunk.PivotJoint(s.static_body, b1, (0.0, 0.0), (0.0, 0.0))
         j1 = pymunk.PivotJoint(b1, b2, (params.l1, 0.0), (0.0, 0.0))
         tip = pymunk.Circle(b2, self.tip_radius_m, offset=(params.l2, 0.0))
@@ -106,11 +127,15 @@ class PymunkPlant:
 
     @property
     def q(self) -> list[float]:
+        if self.blown:
+            return [math.nan, math.nan]
         a1 = self.b1.angle
         return [a1, self.b2.angle - a1]
 
     @property
     def dq(self) -> list[float]:
+        if self.blown:
+            return [math.nan, math.nan]
         w1 = self.b1.angular_velocity
         return [w1, self.b2.angular_velocity - w1]
 
@@ -147,13 +172,35 @@ class PymunkPlant:
         """Integrate from t to t + dt with tau held and ext_fn evaluated at every sub-step.
 
         Returns (ddq(t), ext(t)) like AnalyticPlant.advance: ddq over the first sub-step as pymunk
-        really moved the arm (contact included), and the external torque at t.
+        really moved the arm (contact included), and the external torque at t. A state that blows
+        up (inf, then a math domain error) reads as NaN from then on, for the divergence check.
         """
+        if not self.blown:
+            try:
+                return self._advance(t, dt, tau, ext_fn)
+            except (ValueError, OverflowError, ZeroDivisionError):
+                self.blown = True
+        nan = math.nan
+        return ((nan, nan), (nan, nan))
+
+    def _advance(self, t: float, dt: float, tau, ext_fn):
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n
         p = self.p
-        b1, b2 = self.b1, self.b2
+        fric = p.friction
+        smooth = p.coulomb_model == "smooth"
+        fv1, fv2 = p.viscous
+        fc1, fc2 = p.coulomb
+        iv0 = 1.0 / p.coulomb_v0
+        dg = p.disturbance_gain if p.disturbance else 0.0
+        sin, tanh = math.sin, math.tanh
         step = self.space.step
+        if self._lib is not None:  # Chipmunk's getters and setters, without pymunk's properties
+            get_a, get_w, set_t = self._lib
+            c1, c2 = self.b1._body, self.b2._body
+        else:
+            get_a, get_w, set_t = _get_angle, _get_angular_velocity, _set_torque
+            c1, c2 = self.b1, self.b2
         t1, t2 = tau
         imp = self._imp
         env = self.environment
@@ -165,21 +212,31 @@ class PymunkPlant:
         lx = ly = 0.0
         for i in range(n):
             ts = t + i * h
-            a1 = b1.angle
-            w1 = b1.angular_velocity
-            q2 = b2.angle - a1
-            dq2 = b2.angular_velocity - w1
+            a1 = get_a(c1)
+            w1 = get_w(c1)
+            q2 = get_a(c2) - a1
+            dq2 = get_w(c2) - w1
             e1, e2 = ext_fn(ts, a1, q2, w1, dq2)
-            f1, f2 = friction_torque(p, w1, dq2)
-            d1, d2 = disturbance_torque(p, ts, a1, q2, w1, dq2)
-            u2 = t2 + e2 - f2 - d2
-            b1.torque = t1 + e1 - f1 - d1 - u2
-            b2.torque = u2
+            r1 = t1 + e1
+            r2 = t2 + e2
+            if fric:  # friction_torque, inlined
+                if smooth:
+                    r1 -= fv1 * w1 + fc1 * tanh(w1 * iv0)
+                    r2 -= fv2 * dq2 + fc2 * tanh(dq2 * iv0)
+                else:
+                    r1 -= fv1 * w1 + (fc1 if w1 > 0.0 else (-fc1 if w1 < 0.0 else 0.0))
+                    r2 -= fv2 * dq2 + (fc2 if dq2 > 0.0 else (-fc2 if dq2 < 0.0 else 0.0))
+            if dg:  # disturbance_torque, inlined
+                k = dg * sin(ts)
+                r1 -= k * a1 * w1
+                r2 -= k * q2 * dq2
+            set_t(c1, r1 - r2)
+            set_t(c2, r2)
             imp[0] = imp[1] = 0.0
             step(h)
             if i == 0:
-                w1n = b1.angular_velocity
-                first = (((w1n - w1) / h, (b2.angular_velocity - w1n - dq2) / h), (e1, e2))
+                w1n = get_w(c1)
+                first = (((w1n - w1) / h, (get_w(c2) - w1n - dq2) / h), (e1, e2))
             lx, ly = imp[0] / h, imp[1] / h
             if lx or ly:
                 contact = True

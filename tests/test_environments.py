@@ -2,7 +2,7 @@
 
 What the wall-contact run shows (paper delays 0.5 / 0.7 s, PPC with the paper's funnel), measured:
 the slave reaches the wall at ~4.5 s and presses it with ~40 N (the hand pushes the master with
-~26 N); the tip penetrates at most ~0.01 mm. The master stops at the wall's height (2 mm above
+~26 N); the tip penetrates at most ~0.01 mm. The master stops at the wall's height (1.7 mm below
 the slave's tip) although the hand's target is 8 cm lower, and it stays there after the hand pulls
 back up (~16 N) at 9-10 s: the PPC barrier couples the arms so stiffly that the operator cannot
 lift the master off. Without the wall the master is held almost as firmly (it sinks only 7 mm

@@ -188,3 +188,31 @@ def test_spring_surface_force_is_stiffness_times_deflection_at_rest():
     assert fe[0] == pytest.approx(k * surf.deflection(), rel=0.02)
     assert fe[0] == pytest.approx(statics(p, pl.q, tau_fn(pl.q))[0], rel=0.02)
     assert 0.005 < surf.deflection() < 0.015  # 20 N / 2000 N/m = 10 mm
+
+
+def test_a_blown_up_state_reads_nan_instead_of_raising():
+    from shared.operator import VirtualHand
+
+    pl = PymunkPlant(PAPER, SLAVE_Q0)
+    hand = VirtualHand(PAPER, SLAVE_Q0, [], 1.0, 0.0)  # uses sin(q): raises on an infinite q
+    for k in range(5):
+        pl.advance(k * 1e-3, 1e-3, (1e308, -1e308), hand)
+    assert all(math.isnan(x) for x in (*pl.q, *pl.dq))
+
+
+def test_the_fast_chipmunk_path_and_pymunks_properties_integrate_identically():
+    a = PymunkPlant(PAPER, SLAVE_Q0)
+    b = PymunkPlant(PAPER, SLAVE_Q0)
+    b._lib = None  # the public Body properties
+    for k in range(300):
+        a.advance(k * 1e-3, 1e-3, open_loop_tau(k * 1e-3), no_force)
+        b.advance(k * 1e-3, 1e-3, open_loop_tau(k * 1e-3), no_force)
+    assert a.q == b.q and a.dq == b.dq
+
+
+def test_bench_plant_prints_both_plants_figures(run_teleop):
+    r = run_teleop("bench-plant", "--ticks", "50", "--repeat", "1", timeout=120)
+    assert r.returncode == 0, r.stderr
+    for label in ("analytic plant, free", "pymunk plant, free", "pymunk plant, pressed on a wall",
+                  "analytic", "pymunk"):
+        assert label in r.stdout

@@ -19,6 +19,8 @@ N_JOINTS = 2
 # master in blues, slave in oranges; the funnel bounds in grey
 COLOR = {"master": [(31, 119, 180), (100, 170, 230)], "slave": [(230, 110, 20), (250, 175, 90)]}
 BOUND_COLOR = (150, 150, 150)
+FORCE_COLOR = {"master": (120, 200, 255), "slave": (230, 40, 40)}  # F_h and F_e arrows
+ENV_COLOR = (170, 170, 170)
 NET_COLOR = {"m2s": [(120, 120, 120), (31, 119, 180)], "s2m": [(120, 120, 120), (230, 110, 20)]}
 
 
@@ -39,9 +41,17 @@ def styling() -> list[tuple[str, object]]:
         out.append((f"/{side}/W_norm", rr.SeriesLines(names=[f"{side} |W|"], colors=[c2], widths=[1])))
     for side in SIDES:
         c1, c2 = COLOR[side]
-        width = 0.02 if side == "master" else 0.012  # master under, slave over: both visible
-        out.append((f"/world/{side}", rr.LineStrips2D.from_fields(colors=[c1], radii=[width])))
-        out.append((f"/world/{side}", rr.Points2D.from_fields(colors=[c2], radii=[width * 1.6])))
+        # master wide and under, slave thin and over: both visible where they coincide
+        width, order = (0.02, 10.0) if side == "master" else (0.009, 20.0)
+        out.append((f"/world/{side}", rr.LineStrips2D.from_fields(colors=[c1], radii=[width],
+                                                                  draw_order=order)))
+        out.append((f"/world/{side}", rr.Points2D.from_fields(colors=[c2], radii=[width * 1.6],
+                                                              draw_order=order + 1)))
+        out.append((f"/world/{side}/force", rr.Arrows2D.from_fields(
+            colors=[FORCE_COLOR[side]], radii=[0.006], draw_order=30.0)))
+    out.append(("/world/slave/env/body", rr.Boxes2D.from_fields(colors=[ENV_COLOR], draw_order=5.0)))
+    out.append(("/world/slave/env/body", rr.LineStrips2D.from_fields(
+        colors=[ENV_COLOR], radii=[0.01], draw_order=5.0)))
     for d in DIRECTIONS:
         out.append((f"/net/{d}/delay_ms", rr.SeriesLines(names=[f"{d} target", f"{d} measured"],
                                                          colors=NET_COLOR[d], widths=[1, 2])))
@@ -76,7 +86,8 @@ def blueprint(arm_reach_m: float = 1.0, window_s: float | None = None) -> rrb.Bl
     )
     r = 1.1 * arm_reach_m
     world = rrb.Vertical(
-        rrb.Spatial2DView(name="arms (master blue, slave orange)", origin="/world",
+        rrb.Spatial2DView(name="arms (master blue, slave orange), tip forces, environment",
+                          origin="/world",
                           visual_bounds=rrb.VisualBounds2D(x_range=[-r, r], y_range=[-r, r])),
         plot("one-way delay per direction (ms)", [f"/net/{d}/delay_ms" for d in DIRECTIONS]),
         rrb.TextLogView(name="events", origin="/events"),

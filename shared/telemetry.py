@@ -222,7 +222,66 @@ class _ArmDecimator:
         return np.nonzero(keep)[0]
 
 
-def send_rows(rec, side: str, rows: np.ndarray, l1: float, l2: float, arm: _ArmDecimator) -> None:
+class Geometry:
+    """What the 2-D view draws besides the arms: link lengths and the slave's environment
+    (environment.kind wall / box / spring-surface, from the scenario values)."""
+
+    KEYS = ("arm.l1", "arm.l2", "environment.kind", "environment.wall",
+            "environment.wall_thickness_m", "environment.floor_y", "environment.box_size")
+
+    def __init__(self, values: dict):
+        self.values = {k: values[k] for k in self.KEYS if k in values}
+        v = self.values
+        self.l1 = float(v.get("arm.l1", 0.5))
+        self.l2 = float(v.get("arm.l2", 0.5))
+        self.reach = self.l1 + self.l2
+        self.env = v.get("environment.kind", "damping")
+
+    def static(self) -> list[tuple[str, object]]:
+        """The environment's fixed parts, drawn once (y up in the arm's frame drawn as -y)."""
+        import rerun as rr
+
+        v, grey = self.values, (170, 170, 170)
+        if self.env == "wall" and "environment.wall" in v:
+            x0, y0, x1, y1 = v["environment.wall"]
+            r = float(v.get("environment.wall_thickness_m", 0.02)) / 2.0
+            return [("/world/slave/env", rr.LineStrips2D([[[x0, -y0], [x1, -y1]]], radii=[r],
+                                                         colors=[grey]))]
+        if self.env == "box" and "environment.floor_y" in v:
+            fy, r = float(v["environment.floor_y"]), self.reach * 1.1
+            return [("/world/slave/env/floor", rr.LineStrips2D([[[-r, -fy], [r, -fy]]],
+                                                               radii=[0.004], colors=[grey]))]
+        return []
+
+    def send_moving(self, rec, t: np.ndarray, rows: np.ndarray) -> None:
+        """The environment's moving body (box, spring plate) at the drawn rows, from env_x/env_y."""
+        import rerun as rr
+
+        if self.env not in ("box", "spring-surface") or "env_x" not in COL or not len(t):
+            return
+        cx, cy = rows[:, COL["env_x"]], -rows[:, COL["env_y"]]
+        ok = np.isfinite(cx) & np.isfinite(cy)
+        if not ok.any():
+            return
+        idx = [time_column(t[ok])]
+        n = int(ok.sum())
+        if self.env == "box":
+            w, h = self.values.get("environment.box_size", (0.1, 0.1))
+            rec.send_columns("/world/slave/env/body", indexes=idx, columns=rr.Boxes2D.columns(
+                centers=np.stack([cx[ok], cy[ok]], 1), half_sizes=np.tile([w / 2, h / 2], (n, 1))))
+        else:
+            x0, y0, x1, y1 = self.values["environment.wall"]
+            hx, hy = (x1 - x0) / 2.0, -(y1 - y0) / 2.0
+            strips = np.stack([np.stack([cx[ok] - hx, cy[ok] - hy], 1),
+                               np.stack([cx[ok] + hx, cy[ok] + hy], 1)], 1)
+            rec.send_columns("/world/slave/env/body", indexes=idx, columns=rr.LineStrips2D.columns(
+                strips=strips).partition([1] * n))
+
+
+FORCE_SCALE_M_PER_N = 0.005  # arrows of the tip forces in the 2-D view: 20 N -> 0.1 m
+
+
+def send_rows(rec, side: str, rows: np.ndarray, geom: Geometry, arm: _ArmDecimator) -> None:
     """Send one batch of station rows (columns `shared.station.COLUMNS`) as columns of `side`'s
     entities. Used by the live background thread and, with the whole trace, by the offline twin."""
     import rerun as rr
@@ -245,13 +304,23 @@ def send_rows(rec, side: str, rows: np.ndarray, l1: float, l2: float, arm: _ArmD
     scalars(f"/{side}/W_norm", rows[:, COL["W_norm"]])
     k = arm.pick(t)
     if len(k):
-        pts = arm_points(rows[k, COL["q1"]], rows[k, COL["q2"]], l1, l2)
+        pts = arm_points(rows[k, COL["q1"]], rows[k, COL["q2"]], geom.l1, geom.l2)
         n = len(k)
         tk = [time_column(t[k])]
         rec.send_columns(f"/world/{side}", indexes=tk,
                          columns=rr.LineStrips2D.columns(strips=pts).partition([1] * n))
         rec.send_columns(f"/world/{side}", indexes=tk,
                          columns=rr.Points2D.columns(positions=pts.reshape(n * 3, 2)).partition([3] * n))
+        # the tip force: F_e of the slave on its environment, F_h of the operator on the master
+        fx, fy = ("fe_x", "fe_y") if side == "slave" else ("fh_x", "fh_y")
+        if fx in COL:
+            f = np.stack([rows[k, COL[fx]], -rows[k, COL[fy]]], 1) * FORCE_SCALE_M_PER_N
+            ok = np.all(np.isfinite(f), 1)
+            if ok.any():
+                rec.send_columns(f"/world/{side}/force", indexes=[time_column(t[k][ok])],
+                                 columns=rr.Arrows2D.columns(origins=pts[ok, 2], vectors=f[ok]))
+        if side == "slave":
+            geom.send_moving(rec, t[k], rows[k])
 
 
 def send_net(rec, direction: str, rows: np.ndarray) -> None:
@@ -278,7 +347,7 @@ def send_events(rec, events: list[tuple[float, str, str]]) -> None:
 
 
 # ----- the recording ---------------------------------------------------------------------------
-def open_recording(args, session: str, window_s: float | None, arm_reach_m: float):
+def open_recording(args, session: str, window_s: float | None, geom: Geometry):
     """A RecordingStream (app `teleop`, recording id = session) with the sinks the Rerun flags
     ask for, the blueprint as default and the static styling sent. Returns (rec, serve_url)."""
     import rerun as rr
@@ -286,7 +355,7 @@ def open_recording(args, session: str, window_s: float | None, arm_reach_m: floa
     from .blueprint import blueprint, styling
 
     a = args
-    bp = blueprint(arm_reach_m=arm_reach_m, window_s=window_s)
+    bp = blueprint(arm_reach_m=geom.reach, window_s=window_s)
     rec = rr.RecordingStream(APP_ID, recording_id=session)
     serve_url = None
     if getattr(a, "stdout", False):
@@ -320,7 +389,7 @@ def open_recording(args, session: str, window_s: float | None, arm_reach_m: floa
             rr.serve_web_viewer(connect_to=serve_url, open_browser=open_browser)
             print(f"teleop: Rerun gRPC server at {serve_url}", file=sys.stderr)
     rec.send_recording_name(session)
-    for path, arch in styling():
+    for path, arch in styling() + geom.static():
         rec.log(path, arch, static=True)
     return rec, serve_url
 
@@ -329,12 +398,12 @@ class _Sender:
     """Drains the rings and the event items into the recording; one call per send period.
     Runs on the background thread, or in the sender process."""
 
-    def __init__(self, rec, role: str, l1: float, l2: float, arm_period_s: float,
+    def __init__(self, rec, role: str, geom: Geometry, arm_period_s: float,
                  rings: dict[str, Ring], read_items):
         self.rec = rec
         self.role = role
         self.side = role if role in ("master", "slave") else "master"
-        self.l1, self.l2 = l1, l2
+        self.geom = geom
         self.arm = _ArmDecimator(arm_period_s)
         self.rings = rings
         self.read_items = read_items  # () -> list of items (see Telemetry._item)
@@ -353,7 +422,7 @@ class _Sender:
         try:
             rows = self.rings["rows"].pop()
             if rows is not None:
-                send_rows(rec, self.side, rows, self.l1, self.l2, self.arm)
+                send_rows(rec, self.side, rows, self.geom, self.arm)
                 self.last_t = float(rows[-1, COL["t"]])
                 self.stats["rows_sent"] += len(rows)
             for d in ("m2s", "s2m"):
@@ -430,8 +499,7 @@ class Telemetry:
         self.session = str(session)
         self.role = role
         self.values = scenario_values
-        self.l1 = float(scenario_values.get("arm.l1", 0.5))
-        self.l2 = float(scenario_values.get("arm.l2", 0.5))
+        self.geom = Geometry(scenario_values)
         self.send_period_s = send_period_s
         self.arm_period_s = arm_period_s
         self.ring_rows = ring_rows
@@ -489,10 +557,9 @@ class Telemetry:
                 self._cleanup_process()
                 self.sender = "thread"
         if self.sender == "thread":
-            rec, self.url = open_recording(self.args, self.session, self.window_s,
-                                           self.l1 + self.l2)
+            rec, self.url = open_recording(self.args, self.session, self.window_s, self.geom)
             self.rec = rec
-            self._sender = _Sender(rec, self.role, self.l1, self.l2, self.arm_period_s,
+            self._sender = _Sender(rec, self.role, self.geom, self.arm_period_s,
                                    self._rings, self._pop_items)
             self._sender.extra_drops = lambda: self.events_dropped
             self.stats = self._sender.stats
@@ -523,7 +590,7 @@ class Telemetry:
         os.set_blocking(w_fd, False)
         cfg = {"mmap": path, "ncols": ncols, "rows": self.ring_rows, "fd": r_fd,
                "argv": rerun_argv(self.args), "session": self.session, "role": self.role,
-               "l1": self.l1, "l2": self.l2, "window_s": self.window_s,
+               "geom": self.geom.values, "window_s": self.window_s,
                "period": self.send_period_s, "arm_period": self.arm_period_s}
         import json
 
@@ -638,7 +705,7 @@ class Telemetry:
         """A whole recorded trace of `side` at once (the offline twin): the same entities."""
         if self.rec is None:
             return
-        send_rows(self.rec, side, trace, self.l1, self.l2, _ArmDecimator(self.arm_period_s))
+        send_rows(self.rec, side, trace, self.geom, _ArmDecimator(self.arm_period_s))
 
     def send_net_trace(self, direction: str, t: np.ndarray, target_ms: np.ndarray,
                        measured_ms: np.ndarray) -> None:
@@ -700,7 +767,8 @@ def _sender_main(cfg: dict) -> int:
     ap = argparse.ArgumentParser()
     add_rerun_args(ap)
     args = ap.parse_args(cfg["argv"])
-    rec, url = open_recording(args, cfg["session"], cfg["window_s"], cfg["l1"] + cfg["l2"])
+    geom = Geometry(cfg["geom"])
+    rec, url = open_recording(args, cfg["session"], cfg["window_s"], geom)
     fd = cfg["fd"]
     os.set_blocking(fd, False)
     pending = b""
@@ -718,7 +786,7 @@ def _sender_main(cfg: dict) -> int:
         *lines, pending = pending.split(b"\n")
         return [json.loads(x) for x in lines if x]
 
-    snd = _Sender(rec, cfg["role"], cfg["l1"], cfg["l2"], cfg["arm_period"], rings, read_items)
+    snd = _Sender(rec, cfg["role"], geom, cfg["arm_period"], rings, read_items)
     snd.extra_drops = lambda: int(ctrl[2])
     cpu0 = time.process_time()
     print(f"ready {url or '-'}", flush=True)

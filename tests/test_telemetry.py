@@ -328,3 +328,19 @@ def test_tick_costs_a_small_fraction_of_a_station_step():
     push = per_call_s(r.push, st.last_row, n=20000, repeat=1)
     assert r.dropped == 0
     assert push < 0.2 * step, (push, step)
+
+
+def test_twin_of_a_contact_scenario_draws_the_environment_and_tip_force(tmp_path):
+    if "fe_x" not in COL or "wall-contact" not in scenario.builtin_names():
+        pytest.skip("no contact environment in this tree")
+    r = teleop("sim", "wall-contact", "--set", "run.duration_s=1.0", "--out", str(tmp_path),
+               "--save", str(tmp_path / "run.rrd"))
+    assert r.returncode == 0, r.stderr
+    sc = scenario.load("wall-contact", [])
+    ents = read_entities(tmp_path / "run.rrd")
+    env = ents["/world/slave/env"]["static"]
+    x0, y0, x1, y1 = sc["environment.wall"]
+    strips = [row["LineStrips2D:strips"] for row in env if "LineStrips2D:strips" in row]
+    assert np.allclose(np.array(strips[0][0][0]), [[x0, -y0], [x1, -y1]])  # drawn y up as -y
+    f = ents["/world/slave/force"]
+    assert "Arrows2D:vectors" in f["cols"] and len(f["tc"]["Arrows2D:vectors"]) >= 20

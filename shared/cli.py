@@ -170,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--session", default=None)
     p.add_argument("--transport", choices=("udp", "tcp"), default="udp")
     p.add_argument("--direct", action="store_true", help="no netem")
+    p.add_argument("--telemetry", action="store_true",
+                   help="run twice, Rerun telemetry off then on (--save to a temporary file)")
     p.set_defaults(func=cmd_bench_loop)
 
     p = sub.add_parser("bench", help="benchmark: simulated seconds per wall second of `sim`")

@@ -157,12 +157,21 @@ def _ms(x):
 
 
 def bench_loop(args) -> int:
-    """Benchmark: the stations at run.rate_hz for --duration s; lateness, overruns, CPU per process."""
+    """Benchmark: the stations at run.rate_hz for --duration s; lateness, overruns, CPU per process.
+    With --telemetry: twice, Rerun telemetry off then on, one table each."""
+    if not getattr(args, "telemetry", False):
+        return _bench_loop_once(args, None)
+    return _bench_loop_once(args, False) | _bench_loop_once(args, True)
+
+
+def _bench_loop_once(args, telemetry: bool | None) -> int:
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="teleop-bench-") as tmp:
         args.out = tmp
+        args.save = str(Path(tmp) / "rerun.rrd") if telemetry else None
         rc = run_demo(args)
+        tel = {}
         rows = []
         for role in ("master", "slave"):
             f = Path(tmp) / role / "summary.json"
@@ -173,12 +182,17 @@ def bench_loop(args) -> int:
             rows.append((role, lat["p50"], lat["p99"], lat.get("p999"), lat["max"],
                          live["overruns"], live["ticks"], live["cpu_fraction"],
                          live["scheduler"]))
+            if "telemetry" in live:
+                rate = json.loads(f.read_text())["rate_hz"]
+                tel[role] = (live["telemetry"], live["ticks"] / rate)
         nf = Path(tmp) / "netem" / "stats.json"
         netem_cpu = None
         if nf.is_file():
             netem_cpu = json.loads(nf.read_text()).get("cpu_fraction")
     print(f"\nloop benchmark, {args.duration} s at the scenario's rate, "
-          f"{'direct' if args.direct else 'through netem'} over {args.transport}:")
+          f"{'direct' if args.direct else 'through netem'} over {args.transport}"
+          + ("" if telemetry is None else ", Rerun telemetry " + ("ON (--save, sender process)"
+                                                                  if telemetry else "off")) + ":")
     print(f"{'process':8} {'p50 ms':>8} {'p99 ms':>8} {'p99.9 ms':>9} {'max ms':>8} "
           f"{'overruns':>10} {'CPU':>6}  scheduler")
     for role, p50, p99, p999, mx, ov, n, cpu, sch in rows:
@@ -186,6 +200,11 @@ def bench_loop(args) -> int:
               f"{mx * 1e3:8.3f} {ov:5d}/{n:<5d} {cpu * 100:5.1f}%  {sch}")
     if netem_cpu is not None:
         print(f"{'netem':8} {'':>8} {'':>8} {'':>9} {'':>8} {'':>10} {netem_cpu * 100:5.1f}%")
+    for role, (t, secs) in tel.items():
+        cpu = t.get("sender_cpu_s")
+        print(f"{role + ' telemetry':16} sender {t['sender']}: CPU "
+              f"{'-' if cpu is None else f'{cpu / secs * 100:.1f}%'} of a core, {t['batches']} "
+              f"batches, max batch {t['max_batch_ms'] or 0:.1f} ms, dropped {t['dropped']}")
     print("(lateness: tick start minus its absolute deadline; overrun: a tick started a whole "
           "period or more late; CPU: process CPU time / wall time, all threads)")
     return rc

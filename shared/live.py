@@ -305,6 +305,7 @@ def run(role: str, args) -> int:
     summ["events"] = [{"t_s": round(t, 9), "text": x} for t, x in station.events]
     if tel is not None:
         tel.close()
+        live["telemetry"] = tel.summary()  # sender CPU (its own process), batches, dropped
     if args.out:
         out = Path(args.out)
         write_station_trace(out / "trace.npz", station, pacer)

@@ -742,6 +742,14 @@ class Telemetry:
         if self.dropped:
             print(f"teleop: telemetry dropped {self.dropped} rows/events", file=sys.stderr)
 
+    def summary(self) -> dict:
+        """For a live summary: how the telemetry went (call after close())."""
+        st = self.stats
+        return {"sender": self.sender, "dropped": self.dropped, "batches": st.get("batches", 0),
+                "rows_sent": st.get("rows_sent", 0), "errors": st.get("errors", 0),
+                "max_batch_ms": st.get("max_batch_ms"),
+                "sender_cpu_s": st.get("sender_cpu_s", st.get("thread_cpu_s"))}
+
     def __enter__(self) -> Telemetry:
         return self.start()
 

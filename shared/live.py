@@ -114,7 +114,9 @@ def handshake_master(zs, sc, session: str, stop: Stop) -> tuple[int | None, str]
                 return None, msg
             return _start_slave(zs, sc, session, hello, offset_s)
         time.sleep(0.05)
-    return None, "interrupted" if stop.set else "no slave answered within live.start_timeout_s"
+    return None, ("interrupted" if stop.set else
+                  "no slave answered within live.start_timeout_s (through netem both stations "
+                  "must be in client mode: a Zenoh peer does not forward between two others)")
 
 
 def host_id() -> str:

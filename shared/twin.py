@@ -1,8 +1,11 @@
 """The offline twin: both stations and both channel models stepped in virtual time.
 
 Same Station.step and same Channel as the live processes; only the clock differs. Packets sent at
-tick k enter the channel at t_k and are handed to the peer at the first tick whose time is at or
-past their due time, so a zero delay means one tick of latency, as between two live processes.
+tick k enter the channel at t_k and are handed to the peer at the first tick strictly after their
+due time: a live receiver polls its inbox at the start of its tick, and a packet due exactly then
+has not arrived yet, since the transport hop takes a little more than zero (0.2-0.3 ms measured on
+loopback). So a zero delay means one tick of latency and a delay D means D + one tick, as between
+two live processes.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ from .channel import Channel
 from .profiles import direction_spec, nominal_delay_s
 from .scenario import Scenario
 from .station import COLUMNS, Station
+
+ARRIVAL_LAG_S = 1e-6  # "strictly after": a packet due at t_k is seen at t_(k+1)
 
 
 def make_channels(values: dict) -> dict[str, Channel]:
@@ -46,8 +51,8 @@ class TwinRun:
         t0 = time.perf_counter()
         for k in range(m.n_ticks):
             t = k * dt
-            pm = m.step(k, s2m.pop_due(t))
-            ps = s.step(k, m2s.pop_due(t))
+            pm = m.step(k, s2m.pop_due(t - ARRIVAL_LAG_S))
+            ps = s.step(k, m2s.pop_due(t - ARRIVAL_LAG_S))
             m2s.send(t, pm)
             s2m.send(t, ps)
             if on_tick is not None:

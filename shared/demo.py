@@ -115,6 +115,10 @@ def run_demo(args) -> int:
         else:
             failed = True
             print("teleop demo: the stations did not finish in time", file=sys.stderr)
+    except KeyboardInterrupt:
+        failed = True
+        print("teleop demo: interrupted; stopping the processes (each writes its summary)",
+              file=sys.stderr)
     finally:
         for role in ("master", "slave", "netem"):
             if role in procs:

@@ -57,10 +57,10 @@ def test_demo_without_delay_keeps_ppc_in_the_funnel_as_the_twin_does(tmp_path):
     for role in ("master", "slave"):
         s = summary(tmp_path / role)
         assert s[role]["ticks"] == 5000
-        assert max(s[role]["max_ratio"]) < 1.0
-        assert_parity(tmp_path, s, ref, role)
         live = s["live"]
         assert live["overrun_fraction"] < 0.01, live  # rate: < 1 % of ticks with 3 processes
+        assert max(s[role]["max_ratio"]) < 1.0
+        assert_parity(tmp_path, s, ref, role)
         assert live["packets"]["rejected"] == 0
         assert live["packets"]["received"] >= 4900
     stats = json.loads((tmp_path / "netem" / "stats.json").read_text())
@@ -77,8 +77,8 @@ def test_demo_small_delays_over_tcp_match_the_twin(tmp_path):
     for role in ("master", "slave"):
         s = summary(tmp_path / role)
         assert s[role]["ticks"] == 5000
+        assert s["live"]["overrun_fraction"] < 0.01, s["live"]
         assert_parity(tmp_path, s, ref, role)
-        assert s["live"]["overrun_fraction"] < 0.01
 
 
 def test_stations_wait_for_a_netem_started_last(tmp_path):

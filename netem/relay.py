@@ -48,6 +48,7 @@ INBOX_CAP = 20000  # arrivals waiting for the main thread, per process (more -> 
 HIST_BIN_US = 1.0
 HIST_BINS = 200_000  # release-error histogram: 1 us bins up to 200 ms (bounded memory)
 LOOPBACK = ("127.", "localhost", "[::1]", "::1")
+TEL_COUNTERS = ("received", "delivered", "lost", "dropped", "duplicated", "reordered", "queued")
 
 
 def set_timer_slack_ns(ns: int = 1) -> bool:
@@ -151,6 +152,7 @@ class Relay:
         self.sched = "SCHED_OTHER"
         self.timer_slack = False
         self.out_est_us = {d: 0.0 for d in self.dirs}
+        self.tel = None  # shared.telemetry.Telemetry (role netem) when a Rerun flag is given
 
     # called on Zenoh's thread ---------------------------------------------------------------
     def _callback(self, d: str):
@@ -210,6 +212,9 @@ class Relay:
                     dr.pub.put(payload)
                 except Exception:  # noqa: BLE001 - a closing session; counted, never fatal
                     dr.put_errors += 1
+                if self.tel is not None:  # Rerun: target and measured delay (a ring write)
+                    self.tel.net_packet(dr.name, payload, dr.ch.target_delay(t),
+                                        self.hop_mode != "off")
 
     def _next_due_ns(self) -> int | None:
         dues = [dr.ch.next_due() for dr in self.dirs.values()]
@@ -303,9 +308,13 @@ class Relay:
             if self.stats_period_ns and now >= next_stats:
                 self._update_out_estimates()
                 try:
-                    stats_pub.put(json.dumps(self.snapshot()))
+                    snap = self.snapshot()
+                    stats_pub.put(json.dumps(snap))
                 except Exception:  # noqa: BLE001
-                    pass
+                    snap = None
+                if self.tel is not None and snap is not None:
+                    for d in self.dirs:
+                        self.tel.counters(None, d, {k: snap[d][k] for k in TEL_COUNTERS})
                 next_stats = now + self.stats_period_ns
             if end is not None and now >= end:
                 self.stop_reason = "duration"
@@ -369,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="rate of the stats messages, Hz (default 10; 0 = none)")
     ap.add_argument("--quiet", action="store_true", help="print only the final summary")
     bus.add_zenoh_args(ap)
+    from shared.telemetry import add_rerun_args
+
+    add_rerun_args(ap)  # Rerun's flags; Rerun's --connect is --rerun-connect (Zenoh has --connect)
     return ap
 
 
@@ -436,6 +448,10 @@ def main(argv: list[str] | None = None) -> int:
               f"profile {v['network.profile'] or '-'}, hop compensation {hop}{hop_note}, "
               f"{r.sched}, timer slack {'1 ns' if r.timer_slack else 'default'}", flush=True)
 
+    from shared.telemetry import Telemetry, rerun_enabled
+
+    if rerun_enabled(args):  # before Zenoh and real-time priority (its sender is a process)
+        relay.tel = Telemetry(args, args.session, "netem", sc.values).start()
     try:
         zs = zenoh.open(conf)
     except Exception as exc:  # noqa: BLE001
@@ -448,6 +464,9 @@ def main(argv: list[str] | None = None) -> int:
         final = relay.snapshot(final=True)
     final["session"] = args.session
     final["scenario"] = sc.name
+    if relay.tel is not None:
+        relay.tel.close()
+        final["telemetry"] = relay.tel.summary()
     print(format_final(final), flush=True)
     if args.stats_out:
         write_json(Path(args.stats_out), final)

@@ -1,11 +1,13 @@
 """Rerun telemetry off the control thread: the Rerun flags, one recording per session, batching.
 
-The control loop calls `Telemetry.tick(row)` once per tick: it copies the row into a
-preallocated numpy ring buffer (well under a microsecond; nothing else). A background thread
-drains the ring every `send_period_s` (25 ms) and sends each entity as one `send_columns` batch;
-the arm drawing is decimated to `arm_period_s` (25 Hz). The ring is bounded: when the sender
-falls behind by a whole ring, new rows are dropped, counted, and the count is logged to
-`/events`. Nothing on the tick path ever waits on Rerun.
+The control loop calls `Telemetry.tick(row)` once per tick: it packs the row into a preallocated
+ring buffer in shared memory (~1 us; nothing else). A sender process (or, with sender="thread",
+a background thread) drains the ring every `send_period_s` (50 ms) and sends each entity as one
+`send_columns` batch; the arm drawing is decimated to `arm_period_s` (25 Hz). The ring is
+bounded: when the sender falls behind by a whole ring (8 s), new rows are dropped, counted, and
+the count is logged to `/events`. Nothing on the tick path ever waits on Rerun, and, with the
+sender in its own process, Rerun's encoding never holds the control loop's GIL. If the station
+dies, the sender still drains the shared ring and closes the file properly.
 
 Every process of a run (master, slave, netem, or the offline twin) opens a recording with
 application id `teleop` and recording id = the session name, so the viewer or a recorder that
@@ -37,7 +39,7 @@ from .station import COL, COLUMNS
 APP_ID = "teleop"
 TIMELINE = "sim_time"
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
-SEND_PERIOD_S = 0.025
+SEND_PERIOD_S = 0.05  # a batch costs the sender ~1-3 ms of CPU: 20 per second is ~5 %
 ARM_PERIOD_S = 0.04
 RING_ROWS = 8192  # 8 s of ticks at 1 kHz before anything is dropped
 ROLES = ("master", "slave", "netem", "twin")
@@ -155,6 +157,8 @@ def ring_words(n_cols: int, rows: int) -> int:
     return 4 + ring_capacity(rows) * n_cols
 
 
+_F64 = struct.Struct("<d")
+_YIELD_GIL = True  # False in the sender process, which shares no GIL with a control loop
 CTRL_WORDS = 8  # shared block: [closed, station pid, events dropped, 0...], then the rings
 RING_NAMES = (("rows", None), ("m2s", 3), ("s2m", 3))
 
@@ -293,7 +297,8 @@ def send_rows(rec, side: str, rows: np.ndarray, geom: Geometry, arm: _ArmDecimat
 
     def scalars(path: str, cols) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=cols))
-        time.sleep(0)  # release the GIL between entities: a waiting control loop gets it now
+        if _YIELD_GIL:
+            time.sleep(0)  # thread sender: release the GIL between entities for the loop
 
     rho = rows[:, COL["rho"]]
     for j in (1, 2):
@@ -526,12 +531,13 @@ class Telemetry:
         self._station = None
         self._pacer = None
         self._closed = False
+        self._last_net_t = 0.0
         self._bind()
 
     def _bind(self) -> None:
         """Point tick/net at the current rings (the hot path is one bound method call)."""
         if not self.enabled:
-            self.tick = self.net = self.event = self.counters = _noop
+            self.tick = self.net = self.event = self.counters = self.net_packet = _noop
             return
         self.tick = self._rings["rows"].push
 
@@ -654,8 +660,30 @@ class Telemetry:
         """netem: one packet's target and measured one-way delay, at its session time t."""
         self._rings[direction].push((t, target_ms, measured_ms))
 
-    def counters(self, t: float, direction: str, stats: dict) -> None:
-        """netem: its per-direction counters (received, delivered, lost, ...), ~10 Hz."""
+    def net_packet(self, direction: str, payload: bytes, target_s: float,
+                   clocks_shared: bool = True) -> None:
+        """netem, as it releases a packet of ours: its delay at the packet's session time.
+
+        measured = now - the sender's t_wall_ns (bytes 24..32): one-way sender -> release, true
+        only when sender and netem share a wall clock (one machine); otherwise NaN (the plot
+        shows the target only: never a delay the clocks cannot back). Session time of the point:
+        the packet's t (bytes 16..24) + measured (+ target without a shared clock).
+        """
+        if len(payload) < 32:
+            return
+        t = _F64.unpack_from(payload, 16)[0]
+        if clocks_shared:
+            meas = (time.time_ns() - int.from_bytes(payload[24:32], "little")) * 1e-9
+            t_rel, meas_ms = t + meas, meas * 1e3
+        else:
+            t_rel, meas_ms = t + target_s, math.nan
+        self._last_net_t = t_rel
+        self._rings[direction].push((t_rel, target_s * 1e3, meas_ms))
+
+    def counters(self, t: float | None, direction: str, stats: dict) -> None:
+        """netem: its per-direction counters (received, delivered, lost, ...), ~10 Hz. t=None:
+        at the session time of the last packet seen by net_packet()."""
+        t = self._last_net_t if t is None else t
         self._item(("counters", float(t), direction, list(stats), [float(x) for x in stats.values()]))
 
     def watch(self, station=None, pacer=None) -> None:
@@ -764,6 +792,8 @@ def _sender_main(cfg: dict) -> int:
     import mmap
     import signal
 
+    global _YIELD_GIL
+    _YIELD_GIL = False
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the station's: it closes us
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -60,7 +60,7 @@ def set_timer_slack_ns(ns: int = 1) -> bool:
         return False
 
 
-def try_realtime(priority: int = 20) -> str:
+def try_realtime(priority: int = 5) -> str:
     """SCHED_FIFO for the calling thread if permitted, else a note of the fallback."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -118,11 +118,16 @@ class Direction:
         self.pub = None
         self.release_hist = Hist()
         self.release_win: list[float] = []
-        self.hops: deque[float] = deque(maxlen=255)  # recent inbound hops, us
+        self.hops: deque[float] = deque(maxlen=1024)  # recent inbound hops, us
         self.hop_hist = Hist()
         self.untimed = 0  # relayed without hop compensation (short payload or bad timestamp)
         self.inbox_dropped = 0
         self.put_errors = 0
+        # In FIFO order a new packet is never due before the ones already queued, so while this
+        # direction holds packets the loop, which wakes for the earliest of them, need not be
+        # woken by an arrival (half the wake-ups at 1 kHz); it is when the queue is empty.
+        self.fifo = channel.params["order"] == "fifo"
+        self.wake_on_arrival = True
 
     def hop_median_us(self) -> float | None:
         return statistics.median(self.hops) if self.hops else None
@@ -132,7 +137,8 @@ class Relay:
     """The relay loop, independent of argument parsing: `run(zsession, session, stop_event)`."""
 
     def __init__(self, channels: dict[str, Channel], hop_mode: str, spin_s: float = 100e-6,
-                 stats_hz: float = 10.0, duration_s: float = 0.0, verbose: bool = True):
+                 stats_hz: float = 10.0, duration_s: float = 0.0, verbose: bool = True,
+                 realtime: str = "main", rt_priority: int = 5):
         if hop_mode not in ("off", "inbound", "both"):
             raise ValueError(f"hop_mode must be off, inbound or both, got {hop_mode!r}")
         self.dirs = {d: Direction(d, ch) for d, ch in channels.items()}
@@ -150,6 +156,8 @@ class Relay:
         self.origin_s: float | None = None  # profile t = 0: the first packet of ours (>= 32 B)
         self.cpu0 = time.process_time()
         self.sched = "SCHED_OTHER"
+        self.realtime = realtime  # "main": this thread only, "all": set before Zenoh, "off"
+        self.rt_priority = rt_priority
         self.timer_slack = False
         self.out_est_us = {d: 0.0 for d in self.dirs}
         self.tel = None  # shared.telemetry.Telemetry (role netem) when a Rerun flag is given
@@ -165,7 +173,8 @@ class Relay:
                 dirobj.inbox_dropped += 1
                 return
             inq.append((d, t_mono, t_wall, sample.payload.to_bytes()))
-            wake.set()
+            if dirobj.wake_on_arrival:
+                wake.set()
 
         return on_sample
 
@@ -280,7 +289,10 @@ class Relay:
                 subs.append(zs.declare_subscriber(bus.state_key(session, src, "tx"),
                                                   self._callback(d)))
             self.timer_slack = set_timer_slack_ns(1)
-            self.sched = try_realtime()
+            if self.realtime == "main":
+                self.sched = try_realtime(self.rt_priority) + " (main thread)"
+            elif self.realtime == "off":
+                self.sched = "SCHED_OTHER (--realtime off)"
             gc.collect()
             gc.freeze()
             if ready is not None:
@@ -324,6 +336,8 @@ class Relay:
             target = limit if due is None else min(due, limit)
             wait_ns = target - now - spin
             if wait_ns > 0:
+                for dr in self.dirs.values():
+                    dr.wake_on_arrival = not dr.fifo or len(dr.ch) == 0
                 wake.wait(wait_ns / 1e9)
                 if self.inq:
                     continue  # arrivals first: they may need timestamps-to-channel promptly
@@ -376,6 +390,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="final busy-wait before each release, us (default 100)")
     ap.add_argument("--stats-hz", type=float, default=10.0,
                     help="rate of the stats messages, Hz (default 10; 0 = none)")
+    ap.add_argument("--realtime", choices=("main", "all", "off"), default="main",
+                    help="SCHED_FIFO where permitted: for the release thread only (main, "
+                    "default), for every thread (all: set before the Zenoh session opens, its "
+                    "threads inherit it), or off")
+    ap.add_argument("--rt-priority", type=int, default=5,
+                    help="SCHED_FIFO priority (default 5: below the stations' control loops)")
     ap.add_argument("--quiet", action="store_true", help="print only the final summary")
     bus.add_zenoh_args(ap)
     from shared.telemetry import add_rerun_args
@@ -425,7 +445,9 @@ def main(argv: list[str] | None = None) -> int:
         hop_note = " (auto: every endpoint on loopback)" if hop != "off" else \
             " (auto: endpoints not all loopback, clocks may differ)"
     relay = Relay(channels, hop, spin_s=args.spin_us * 1e-6, stats_hz=args.stats_hz,
-                  duration_s=args.duration)
+                  duration_s=args.duration, realtime=args.realtime, rt_priority=args.rt_priority)
+    if args.realtime == "all":
+        relay.sched = try_realtime(args.rt_priority) + " (all threads)"
 
     def on_signal(signum, _frame):
         relay.stop = True

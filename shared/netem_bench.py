@@ -176,7 +176,7 @@ def run_loopback(scenario: str = "paper-damping", sets: list[str] | None = None,
     tail_s = max_delay + 0.5 if tail_s is None else tail_s
     n = int(duration_s * rate_hz) + 1
     nm = NetemProcess(scenario, sets, session, port, transport,
-                      mode="router" if mode == "client" else "peer", extra=list(netem_args or []),
+                      mode="peer", extra=list(netem_args or []),
                       stats_path=tmp / "netem-stats.json")
     result: dict[str, Any] = {"scenario": sc.name, "duration_s": duration_s, "rate_hz": rate_hz,
                               "transport": transport, "mode": mode}
@@ -317,9 +317,13 @@ def add_netem_commands(sub) -> None:
     p.add_argument("--rate", type=float, default=1000.0, help="packets/s per direction")
     p.add_argument("--transport", choices=("udp", "tcp"), default="udp")
     p.add_argument("--mode", choices=("peer", "client"), default="peer",
-                   help="test stations' Zenoh mode (client: netem runs as a router)")
+                   help="test stations' Zenoh mode (netem runs in peer mode either way)")
     p.add_argument("--hop-compensation", choices=("auto", "off", "inbound", "both"),
                    default="auto", help="passed to netem")
+    p.add_argument("--realtime", choices=("main", "all", "off"), default="main",
+                   help="passed to netem")
+    p.add_argument("--hogs", type=int, default=0, metavar="N",
+                   help="run N busy-loop processes meanwhile (CPU load), killed at the end")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
     p.set_defaults(func=cmd_bench_netem)
 
@@ -418,10 +422,19 @@ def cmd_bench_netem(args) -> int:
         sets = ["network.m2s.delay_s=0.05", "network.s2m.delay_s=0.08", *sets]
     if args.duration <= 0 or args.rate <= 0:
         raise ConfigError("--duration/--rate", "must be > 0")
-    r = run_loopback(ref, sets, duration_s=args.duration, rate_hz=args.rate,
-                     transport=args.transport, mode=args.mode,
-                     netem_args=["--hop-compensation", args.hop_compensation])
-    print(format_result(r))
+    hogs = []
+    try:
+        for _ in range(max(args.hogs, 0)):
+            hogs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"]))
+        r = run_loopback(ref, sets, duration_s=args.duration, rate_hz=args.rate,
+                         transport=args.transport, mode=args.mode,
+                         netem_args=["--hop-compensation", args.hop_compensation,
+                                     "--realtime", args.realtime])
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait(5)
+    print(format_result(r) + (f"\n  with {args.hogs} CPU hog process(es)" if args.hogs else ""))
     if args.json:
         from .twin import write_json
 

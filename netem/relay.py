@@ -94,7 +94,7 @@ class Hist:
         q = {}
         for name, p in (("p50", 0.5), ("p99", 0.99), ("p999", 0.999)):
             i = int(np.searchsorted(c, p * self.n))
-            q[name] = round((i + 0.5) * HIST_BIN_US, 1)
+            q[name] = round((i + 0.5) * HIST_BIN_US, 1) if i < HIST_BINS else round(self.max, 1)
         q["max"] = round(self.max, 1)
         q["min"] = round(self.min, 1)
         q["n"] = self.n
@@ -105,7 +105,8 @@ def _window(xs: list[float]) -> dict[str, float | None]:
     if not xs:
         return {"p50": None, "p99": None, "max": None, "n": 0}
     s = sorted(xs)
-    return {"p50": round(s[len(s) // 2], 1), "p99": round(s[min(len(s) - 1, int(0.99 * len(s)))], 1),
+    p99 = s[min(len(s) - 1, int(0.99 * len(s)))]
+    return {"p50": round(s[len(s) // 2], 1), "p99": round(p99, 1),
             "max": round(s[-1], 1), "n": len(s)}
 
 
@@ -209,6 +210,7 @@ class Relay:
 
     def _release(self) -> None:
         mono = time.monotonic_ns
+        keep_window = self.stats_period_ns > 0  # the window is emptied by each stats message
         for dr in self.dirs.values():
             t = (mono() - self.t0_ns) / 1e9
             items = dr.ch.pop_due_items(t)
@@ -216,7 +218,8 @@ class Relay:
                 now = mono()
                 err_us = ((now - self.t0_ns) / 1e9 - due) * 1e6
                 dr.release_hist.add(err_us)
-                dr.release_win.append(err_us)
+                if keep_window:
+                    dr.release_win.append(err_us)
                 try:
                     dr.pub.put(payload)
                 except Exception:  # noqa: BLE001 - a closing session; counted, never fatal
@@ -405,7 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def format_final(st: dict) -> str:
-    lines = [f"teleop-netem: stopped ({st.get('stopped_by') or 'signal'}) after {st['wall_s']:.1f} s,"
+    lines = [f"teleop-netem: stopped ({st.get('stopped_by') or 'signal'}) after "
+             f"{st['wall_s']:.1f} s,"
              f" CPU {100 * st['cpu_fraction']:.1f} % of one core, hop compensation "
              f"{st['hop_compensation']}, {st['scheduler']}"]
     for d in DIRS:

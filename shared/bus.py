@@ -139,7 +139,9 @@ def stats_key(session: str) -> str:
     return f"teleop/{session}/netem/stats"
 
 
-def declare_state_publisher(zsession: zenoh.Session, key: str, warm: bool = True) -> zenoh.Publisher:
+def declare_state_publisher(
+    zsession: zenoh.Session, key: str, warm: bool = True
+) -> zenoh.Publisher:
     """A publisher for the 1 kHz state stream: priority REAL_TIME, congestion control DROP
     (never BLOCK in a control loop: put() stalled for seconds), reliability BEST_EFFORT, express.
 

@@ -45,7 +45,8 @@ class NetemProcess:
 
     def start(self, timeout_s: float = 20.0) -> None:
         cmd = [sys.executable, "-m", "netem", self.scenario, "--session", self.session,
-               "--mode", self.mode, "--listen", bus.endpoint(self.transport, "127.0.0.1", self.port),
+               "--mode", self.mode,
+               "--listen", bus.endpoint(self.transport, "127.0.0.1", self.port),
                "--stats-out", str(self.stats_path), *self.extra]
         for s in self.sets:
             cmd += ["--set", s]

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from .channel import DEFAULTS, DISTS, ORDERS, VARYING, Timeline
-from .schema import ConfigError, Field, non_negative, positive
+from .schema import ConfigError, Field, non_negative
 
 DIRECTIONS = ("m2s", "s2m")
 PRESET_DIR = Path(__file__).parent / "profiles"
@@ -284,7 +284,8 @@ def _check_keyframes(loc: _Located, table: str, frames: Any) -> list[dict]:
         for name, v in fr.items():
             if name not in _KF_KINDS:
                 raise ConfigError(loc.where(table, name, i),
-                                  f"not a keyframe parameter (allowed: {', '.join(_KEYFRAME_KEYS)})")
+                                  "not a keyframe parameter (allowed: "
+                                  f"{', '.join(_KEYFRAME_KEYS)})")
             checked[name] = _check(loc.where(table, name, i), name, v, _KF_KINDS)
         if checked["t_s"] <= last_t:
             raise ConfigError(loc.where(table, "t_s", i), "keyframe times must increase strictly")
@@ -317,7 +318,8 @@ def load_trace(ref: str, folder: Path | None, what: str) -> dict[str, list[float
         if ncols is None:
             ncols = len(cells)
             if ncols not in (2, 3):
-                raise ConfigError(f"{path}:{no}: row", "expected 2 or 3 columns: t_s, delay_ms[, lost]")
+                raise ConfigError(f"{path}:{no}: row",
+                                  "expected 2 or 3 columns: t_s, delay_ms[, lost]")
         if len(cells) != ncols:
             raise ConfigError(f"{path}:{no}: row", f"expected {ncols} columns, got {len(cells)}")
         ts = _number(path, no, "t_s", cells[0])
@@ -363,7 +365,8 @@ def _number(path: Path, no: int, name: str, raw: str) -> float:
 
 
 # ------------------------------------------------------------------------------ resolution
-def _timeline(params: dict, frames: list[dict] | None, trace: dict | None, where: str) -> dict | None:
+def _timeline(params: dict, frames: list[dict] | None, trace: dict | None,
+              where: str) -> dict | None:
     series: dict[str, dict] = {}
     interp = params["interp"]
     loop_s = params["loop_s"]

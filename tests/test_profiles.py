@@ -229,3 +229,17 @@ def test_netem_process_exits_2_on_a_bad_profile(tmp_path):
 def test_channel_rejects_unknown_parameters():
     with pytest.raises(ValueError, match="unknown channel parameter"):
         Channel({"delay_s": 0.1, "delay_ms": 5})
+
+
+def test_the_twin_runs_the_same_channel_model_with_a_profile():
+    from shared.twin import TwinRun
+
+    sc = load("network.profile=lossy-wifi", "run.duration_s=2")
+    run = TwinRun(sc, record=False)
+    summ = run.run()
+    net = summ["network"]
+    for d in ("m2s", "s2m"):
+        assert net[d]["received"] >= 1999 and 0 < net[d]["lost"] < 0.1 * net[d]["received"]
+    # same seed, same schedule: a second run loses exactly the same packets
+    again = TwinRun(load("network.profile=lossy-wifi", "run.duration_s=2"), record=False).run()
+    assert again["network"] == net

@@ -521,6 +521,7 @@ class Telemetry:
         self._items: deque = deque()
         self._items_max = 4096
         self._fd: int | None = None  # process mode: the event pipe's write end
+        self._ctl = None  # process mode: the sender's control pipe (ready, stats)
         self._proc = None
         self._mm = None
         self._ctrl = None
@@ -592,9 +593,11 @@ class Telemetry:
             os.close(fd)
         self._ctrl, rings = map_rings(self._mm, ncols, self.ring_rows)
         self._ctrl[1] = os.getpid()
-        r_fd, w_fd = os.pipe()
+        r_fd, w_fd = os.pipe()  # events and counters, station -> sender (JSON lines)
         os.set_blocking(w_fd, False)
-        cfg = {"mmap": path, "ncols": ncols, "rows": self.ring_rows, "fd": r_fd,
+        c_r, c_w = os.pipe()  # "ready" and the final stats, sender -> station (its stdout may
+        # be the recording itself, with --stdout)
+        cfg = {"mmap": path, "ncols": ncols, "rows": self.ring_rows, "fd": r_fd, "ctl_fd": c_w,
                "argv": rerun_argv(self.args), "session": self.session, "role": self.role,
                "geom": self.geom.values, "window_s": self.window_s,
                "period": self.send_period_s, "arm_period": self.arm_period_s}
@@ -606,13 +609,14 @@ class Telemetry:
         try:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "shared.telemetry", "--sender", json.dumps(cfg)],
-                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, pass_fds=(r_fd,), env=env)
+                stdin=subprocess.DEVNULL, pass_fds=(r_fd, c_w), env=env)
         finally:
             os.close(r_fd)
+            os.close(c_w)
         self._fd = w_fd
-        out = self._proc.stdout
-        ready, _, _ = select.select([out], [], [], 60.0)
-        line = out.readline().decode().strip() if ready else ""
+        self._ctl = os.fdopen(c_r, "rb")
+        ready, _, _ = select.select([self._ctl], [], [], 60.0)
+        line = self._ctl.readline().decode().strip() if ready else ""
         os.unlink(path)  # both sides have it mapped; nothing is left behind on a crash
         if not line.startswith("ready"):
             raise RuntimeError(f"sender did not start ({line or 'no answer in 60 s'})")
@@ -629,6 +633,9 @@ class Telemetry:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+        if self._ctl is not None:
+            self._ctl.close()
+            self._ctl = None
 
     # ----- from the loop (cheap) --------------------------------------------------------------
     def _item(self, item: tuple) -> None:
@@ -759,8 +766,8 @@ class Telemetry:
 
             self._ctrl[0] = 1  # the sender drains, flushes, reports and exits
             try:
-                out, _ = self._proc.communicate(timeout=30.0)
-                for line in out.decode().splitlines():
+                self._proc.wait(timeout=30.0)
+                for line in self._ctl.read().decode().splitlines():
                     if line.startswith("stats "):
                         self.stats = json.loads(line[6:])
             except Exception:  # noqa: BLE001 - a hung sender must not hang the station
@@ -798,6 +805,10 @@ def _sender_main(cfg: dict) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     _to_other_scheduler()
+    try:  # plots may wait; the station's Zenoh threads (normal priority too) should not
+        os.nice(10)
+    except OSError:
+        pass
     with open(cfg["mmap"], "r+b") as f:
         mm = mmap.mmap(f.fileno(), 0)
     ctrl, rings = map_rings(mm, cfg["ncols"], cfg["rows"])
@@ -827,7 +838,8 @@ def _sender_main(cfg: dict) -> int:
     snd = _Sender(rec, cfg["role"], geom, cfg["arm_period"], rings, read_items)
     snd.extra_drops = lambda: int(ctrl[2])
     cpu0 = time.process_time()
-    print(f"ready {url or '-'}", flush=True)
+    ctl = os.fdopen(cfg["ctl_fd"], "w")
+    print(f"ready {url or '-'}", file=ctl, flush=True)
     period = cfg["period"]
     due = time.monotonic() + period
     while not stop.is_set() and not ctrl[0]:
@@ -843,7 +855,7 @@ def _sender_main(cfg: dict) -> int:
     snd.finish()
     # the whole sender process (Rerun's own threads included), from ready to the end
     st = dict(snd.stats, sender_cpu_s=time.process_time() - cpu0)
-    print("stats " + json.dumps(st), flush=True)
+    print("stats " + json.dumps(st), file=ctl, flush=True)
     return 0
 
 

@@ -344,3 +344,31 @@ def test_twin_of_a_contact_scenario_draws_the_environment_and_tip_force(tmp_path
     assert np.allclose(np.array(strips[0][0][0]), [[x0, -y0], [x1, -y1]])  # drawn y up as -y
     f = ents["/world/slave/force"]
     assert "Arrows2D:vectors" in f["cols"] and len(f["tc"]["Arrows2D:vectors"]) >= 20
+
+
+STDOUT_CHILD = r"""
+import argparse
+from shared import scenario
+from shared.station import Station
+from shared.telemetry import Telemetry, add_rerun_args
+ap = argparse.ArgumentParser(); add_rerun_args(ap)
+sc = scenario.load("paper-damping", ["run.duration_s=0.3"])
+tel = Telemetry(ap.parse_args(["--stdout"]), "stdout-test", "master", sc.values).start()
+assert tel.sender == "process", tel.sender
+st = Station("master", sc.values)
+for k in range(300):
+    st.step(k, ())
+    tel.tick(st.last_row)
+tel.close()
+"""
+
+
+def test_stdout_is_the_recording_itself(tmp_path):
+    """--stdout: the sender process writes the .rrd stream to the station's standard output
+    (its own handshake uses another pipe), ready for `| rerun -`."""
+    r = subprocess.run([sys.executable, "-c", STDOUT_CHILD], cwd=ROOT, timeout=60,
+                       capture_output=True)
+    assert r.returncode == 0, r.stderr.decode()
+    path = tmp_path / "stdout.rrd"
+    path.write_bytes(r.stdout)
+    assert len(read_entities(path)["/master/q"]["t"]) == 300

@@ -25,8 +25,12 @@ def main() -> int:
     ap.add_argument("png")
     ap.add_argument("--size", default="1600x900", help="window size in points")
     ap.add_argument("--wait", type=float, default=6.0, help="seconds before the screenshot")
-    ap.add_argument("--at", type=float, default=None,
-                    help="put the time cursor at this sim_time (s), paused; default: the end")
+    ap.add_argument(
+        "--at",
+        type=float,
+        default=None,
+        help="put the time cursor at this sim_time (s), paused; default: the end",
+    )
     a = ap.parse_args()
     from rerun.experimental import ViewerClient
 
@@ -35,11 +39,22 @@ def main() -> int:
         port = s.getsockname()[1]
     exe = Path(sys.executable).with_name("rerun")
     env = dict(os.environ, WGPU_BACKEND=os.environ.get("WGPU_BACKEND", "vulkan"))
-    p = subprocess.Popen([str(exe) if exe.exists() else "rerun", "--headless", "--port", str(port),
-                          "--window-size", a.size, "--hide-welcome-screen",
-                          str(Path(a.rrd).resolve())],
-                         env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [
+            str(exe) if exe.exists() else "rerun",
+            "--headless",
+            "--port",
+            str(port),
+            "--window-size",
+            a.size,
+            "--hide-welcome-screen",
+            str(Path(a.rrd).resolve()),
+        ],
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         client = None
         for _ in range(150):

@@ -30,31 +30,76 @@ def styling() -> list[tuple[str, object]]:
     for side in SIDES:
         c1, c2 = COLOR[side]
         for j in range(1, N_JOINTS + 1):
-            out.append((f"/{side}/error/j{j}",
-                        rr.SeriesLines(names=[f"{side} e{j}", "+rho", "-rho"],
-                                       colors=[c1, BOUND_COLOR, BOUND_COLOR], widths=[2, 1, 1])))
-        out.append((f"/{side}/q", rr.SeriesLines(names=[f"{side} q1", f"{side} q2"], colors=[c1, c2],
-                                                 widths=[2, 2])))
-        out.append((f"/{side}/tau", rr.SeriesLines(names=[f"{side} tau1", f"{side} tau2"],
-                                                   colors=[c1, c2], widths=[1.5, 1.5])))
-        out.append((f"/{side}/theta", rr.SeriesLines(names=[f"{side} theta"], colors=[c1], widths=[2])))
-        out.append((f"/{side}/W_norm", rr.SeriesLines(names=[f"{side} |W|"], colors=[c2], widths=[1])))
+            out.append(
+                (
+                    f"/{side}/error/j{j}",
+                    rr.SeriesLines(
+                        names=[f"{side} e{j}", "+rho", "-rho"],
+                        colors=[c1, BOUND_COLOR, BOUND_COLOR],
+                        widths=[2, 1, 1],
+                    ),
+                )
+            )
+        out.append(
+            (
+                f"/{side}/q",
+                rr.SeriesLines(names=[f"{side} q1", f"{side} q2"], colors=[c1, c2], widths=[2, 2]),
+            )
+        )
+        out.append(
+            (
+                f"/{side}/tau",
+                rr.SeriesLines(
+                    names=[f"{side} tau1", f"{side} tau2"], colors=[c1, c2], widths=[1.5, 1.5]
+                ),
+            )
+        )
+        out.append(
+            (f"/{side}/theta", rr.SeriesLines(names=[f"{side} theta"], colors=[c1], widths=[2]))
+        )
+        out.append(
+            (f"/{side}/W_norm", rr.SeriesLines(names=[f"{side} |W|"], colors=[c2], widths=[1]))
+        )
     for side in SIDES:
         c1, c2 = COLOR[side]
         # master wide and under, slave thin and over: both visible where they coincide
         width, order = (0.02, 10.0) if side == "master" else (0.009, 20.0)
-        out.append((f"/world/{side}", rr.LineStrips2D.from_fields(colors=[c1], radii=[width],
-                                                                  draw_order=order)))
-        out.append((f"/world/{side}", rr.Points2D.from_fields(colors=[c2], radii=[width * 1.6],
-                                                              draw_order=order + 1)))
-        out.append((f"/world/{side}/force", rr.Arrows2D.from_fields(
-            colors=[FORCE_COLOR[side]], radii=[0.006], draw_order=30.0)))
-    out.append(("/world/slave/env/body", rr.Boxes2D.from_fields(colors=[ENV_COLOR], draw_order=5.0)))
-    out.append(("/world/slave/env/body", rr.LineStrips2D.from_fields(
-        colors=[ENV_COLOR], radii=[0.01], draw_order=5.0)))
+        out.append(
+            (
+                f"/world/{side}",
+                rr.LineStrips2D.from_fields(colors=[c1], radii=[width], draw_order=order),
+            )
+        )
+        out.append(
+            (
+                f"/world/{side}",
+                rr.Points2D.from_fields(colors=[c2], radii=[width * 1.6], draw_order=order + 1),
+            )
+        )
+        out.append(
+            (
+                f"/world/{side}/force",
+                rr.Arrows2D.from_fields(colors=[FORCE_COLOR[side]], radii=[0.006], draw_order=30.0),
+            )
+        )
+    out.append(
+        ("/world/slave/env/body", rr.Boxes2D.from_fields(colors=[ENV_COLOR], draw_order=5.0))
+    )
+    out.append(
+        (
+            "/world/slave/env/body",
+            rr.LineStrips2D.from_fields(colors=[ENV_COLOR], radii=[0.01], draw_order=5.0),
+        )
+    )
     for d in DIRECTIONS:
-        out.append((f"/net/{d}/delay_ms", rr.SeriesLines(names=[f"{d} target", f"{d} measured"],
-                                                         colors=NET_COLOR[d], widths=[1, 2])))
+        out.append(
+            (
+                f"/net/{d}/delay_ms",
+                rr.SeriesLines(
+                    names=[f"{d} target", f"{d} measured"], colors=NET_COLOR[d], widths=[1, 2]
+                ),
+            )
+        )
     return out
 
 
@@ -73,25 +118,37 @@ def blueprint(arm_reach_m: float = 1.0, window_s: float | None = None) -> rrb.Bl
         return rrb.TimeSeriesView(name=name, contents=contents, time_ranges=ranges, **kw)
 
     funnels = rrb.Grid(
-        *[plot(f"{side} e{j} in its funnel (+/-rho)", [f"/{side}/error/j{j}"],
-               plot_legend=rrb.PlotLegend(visible=False))
-          for side in SIDES for j in range(1, N_JOINTS + 1)],
-        grid_columns=2, name="funnels",
+        *[
+            plot(
+                f"{side} e{j} in its funnel (+/-rho)",
+                [f"/{side}/error/j{j}"],
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+            for side in SIDES
+            for j in range(1, N_JOINTS + 1)
+        ],
+        grid_columns=2,
+        name="funnels",
     )
     signals = rrb.Vertical(
         plot("positions q, master and slave (rad)", ["/master/q", "/slave/q"]),
         plot("torques tau (N m)", ["/master/tau", "/slave/tau"]),
-        plot("adaptation: theta and |W|", [f"/{s}/{k}" for s in SIDES for k in ("theta", "W_norm")]),
+        plot(
+            "adaptation: theta and |W|", [f"/{s}/{k}" for s in SIDES for k in ("theta", "W_norm")]
+        ),
         name="signals",
     )
     r = 1.1 * arm_reach_m
     world = rrb.Vertical(
-        rrb.Spatial2DView(name="arms (master blue, slave orange), tip forces, environment",
-                          origin="/world",
-                          visual_bounds=rrb.VisualBounds2D(x_range=[-r, r], y_range=[-r, r])),
+        rrb.Spatial2DView(
+            name="arms (master blue, slave orange), tip forces, environment",
+            origin="/world",
+            visual_bounds=rrb.VisualBounds2D(x_range=[-r, r], y_range=[-r, r]),
+        ),
         plot("one-way delay per direction (ms)", [f"/net/{d}/delay_ms" for d in DIRECTIONS]),
         rrb.TextLogView(name="events", origin="/events"),
-        row_shares=[3, 2, 2], name="world",
+        row_shares=[3, 2, 2],
+        name="world",
     )
     return rrb.Blueprint(
         rrb.Horizontal(funnels, signals, world, column_shares=[2, 2, 1.5]),

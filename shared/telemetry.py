@@ -50,24 +50,40 @@ _FLAGS = ("save", "rerun_connect", "url", "serve", "stdout", "spawn")
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
     """Rerun's own flags (rr.script_add_args style). Telemetry is off unless one is given."""
     g = parser.add_argument_group(
-        "Rerun", "live traces; off unless one of --save, --rerun-connect/--url, --serve, "
-        "--stdout, --spawn is given (they combine, except --stdout)")
+        "Rerun",
+        "live traces; off unless one of --save, --rerun-connect/--url, --serve, "
+        "--stdout, --spawn is given (they combine, except --stdout)",
+    )
     g.add_argument("--save", metavar="PATH", default=None, help="save the recording to a .rrd file")
-    g.add_argument("--rerun-connect", action="store_true",
-                   help=f"stream to a Rerun viewer or recorder at --url (default {DEFAULT_URL}); "
-                        "Rerun's --connect, renamed: --connect is Zenoh's")
-    g.add_argument("--url", metavar="URL", default=None,
-                   help="Rerun gRPC URL to stream to, rerun+http://HOST:9876/proxy (implies "
-                        "--rerun-connect)")
-    g.add_argument("--serve", action="store_true",
-                   help="host a Rerun gRPC server in this process and open a web viewer on it "
-                        "(no browser with --headless or without a display)")
-    g.add_argument("--headless", action="store_true",
-                   help="never open a window or a browser")
-    g.add_argument("--stdout", action="store_true",
-                   help="write the recording to standard output (pipe into `rerun -`)")
-    g.add_argument("--spawn", action="store_true",
-                   help="start a native Rerun viewer on this machine (needs a display)")
+    g.add_argument(
+        "--rerun-connect",
+        action="store_true",
+        help=f"stream to a Rerun viewer or recorder at --url (default {DEFAULT_URL}); "
+        "Rerun's --connect, renamed: --connect is Zenoh's",
+    )
+    g.add_argument(
+        "--url",
+        metavar="URL",
+        default=None,
+        help="Rerun gRPC URL to stream to, rerun+http://HOST:9876/proxy (implies --rerun-connect)",
+    )
+    g.add_argument(
+        "--serve",
+        action="store_true",
+        help="host a Rerun gRPC server in this process and open a web viewer on it "
+        "(no browser with --headless or without a display)",
+    )
+    g.add_argument("--headless", action="store_true", help="never open a window or a browser")
+    g.add_argument(
+        "--stdout",
+        action="store_true",
+        help="write the recording to standard output (pipe into `rerun -`)",
+    )
+    g.add_argument(
+        "--spawn",
+        action="store_true",
+        help="start a native Rerun viewer on this machine (needs a display)",
+    )
 
 
 def rerun_enabled(args) -> bool:
@@ -91,7 +107,9 @@ def rerun_argv(args) -> list[str]:
 
 def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in (
-        "darwin", "win32")
+        "darwin",
+        "win32",
+    )
 
 
 # ----- the ring ----------------------------------------------------------------------------------
@@ -113,12 +131,13 @@ class Ring:
         self.cap = cap
         self.mask = cap - 1
         self.n_cols = n_cols
-        self.hdr = memoryview(mem).cast("B")[offset_words * 8:(offset_words + 4) * 8].cast("q")
+        self.hdr = memoryview(mem).cast("B")[offset_words * 8 : (offset_words + 4) * 8].cast("q")
         self.base = (offset_words + 4) * 8
         self.row_bytes = 8 * n_cols
         self._pack = struct.Struct(f"<{n_cols}d").pack_into
-        self.buf = np.frombuffer(mem, dtype=np.float64, count=cap * n_cols,
-                                 offset=self.base).reshape(cap, n_cols)
+        self.buf = np.frombuffer(
+            mem, dtype=np.float64, count=cap * n_cols, offset=self.base
+        ).reshape(cap, n_cols)
         self._w = self.hdr[0]
 
     def push(self, row) -> None:
@@ -169,7 +188,7 @@ def shared_words(n_cols: int, rows: int) -> int:
 
 def map_rings(mem, n_cols: int, rows: int):
     """The control words (an int64 memoryview) and the rings over one shared buffer."""
-    ctrl = memoryview(mem).cast("B")[:CTRL_WORDS * 8].cast("q")
+    ctrl = memoryview(mem).cast("B")[: CTRL_WORDS * 8].cast("q")
     rings, off = {}, CTRL_WORDS
     for name, nc in RING_NAMES:
         rings[name] = Ring(nc or n_cols, rows, mem=mem, offset_words=off)
@@ -186,7 +205,9 @@ def _event_level(text: str) -> str:
     low = text.lower()
     if "diverged" in low:
         return "ERROR"
-    if any(w in low for w in ("violat", "safe stop", "overrun", "dropped", "watchdog", "lost", "stop")):
+    if any(
+        w in low for w in ("violat", "safe stop", "overrun", "dropped", "watchdog", "lost", "stop")
+    ):
         return "WARN"
     return "INFO"
 
@@ -230,8 +251,15 @@ class Geometry:
     """What the 2-D view draws besides the arms: link lengths and the slave's environment
     (environment.kind wall / box / spring-surface, from the scenario values)."""
 
-    KEYS = ("arm.l1", "arm.l2", "environment.kind", "environment.wall",
-            "environment.wall_thickness_m", "environment.floor_y", "environment.box_size")
+    KEYS = (
+        "arm.l1",
+        "arm.l2",
+        "environment.kind",
+        "environment.wall",
+        "environment.wall_thickness_m",
+        "environment.floor_y",
+        "environment.box_size",
+    )
 
     def __init__(self, values: dict):
         self.values = {k: values[k] for k in self.KEYS if k in values}
@@ -249,12 +277,20 @@ class Geometry:
         if self.env == "wall" and "environment.wall" in v:
             x0, y0, x1, y1 = v["environment.wall"]
             r = float(v.get("environment.wall_thickness_m", 0.02)) / 2.0
-            return [("/world/slave/env", rr.LineStrips2D([[[x0, -y0], [x1, -y1]]], radii=[r],
-                                                         colors=[grey]))]
+            return [
+                (
+                    "/world/slave/env",
+                    rr.LineStrips2D([[[x0, -y0], [x1, -y1]]], radii=[r], colors=[grey]),
+                )
+            ]
         if self.env == "box" and "environment.floor_y" in v:
             fy, r = float(v["environment.floor_y"]), self.reach * 1.1
-            return [("/world/slave/env/floor", rr.LineStrips2D([[[-r, -fy], [r, -fy]]],
-                                                               radii=[0.004], colors=[grey]))]
+            return [
+                (
+                    "/world/slave/env/floor",
+                    rr.LineStrips2D([[[-r, -fy], [r, -fy]]], radii=[0.004], colors=[grey]),
+                )
+            ]
         return []
 
     def send_moving(self, rec, t: np.ndarray, rows: np.ndarray) -> None:
@@ -271,15 +307,26 @@ class Geometry:
         n = int(ok.sum())
         if self.env == "box":
             w, h = self.values.get("environment.box_size", (0.1, 0.1))
-            rec.send_columns("/world/slave/env/body", indexes=idx, columns=rr.Boxes2D.columns(
-                centers=np.stack([cx[ok], cy[ok]], 1), half_sizes=np.tile([w / 2, h / 2], (n, 1))))
+            rec.send_columns(
+                "/world/slave/env/body",
+                indexes=idx,
+                columns=rr.Boxes2D.columns(
+                    centers=np.stack([cx[ok], cy[ok]], 1),
+                    half_sizes=np.tile([w / 2, h / 2], (n, 1)),
+                ),
+            )
         else:
             x0, y0, x1, y1 = self.values["environment.wall"]
             hx, hy = (x1 - x0) / 2.0, -(y1 - y0) / 2.0
-            strips = np.stack([np.stack([cx[ok] - hx, cy[ok] - hy], 1),
-                               np.stack([cx[ok] + hx, cy[ok] + hy], 1)], 1)
-            rec.send_columns("/world/slave/env/body", indexes=idx, columns=rr.LineStrips2D.columns(
-                strips=strips).partition([1] * n))
+            strips = np.stack(
+                [np.stack([cx[ok] - hx, cy[ok] - hy], 1), np.stack([cx[ok] + hx, cy[ok] + hy], 1)],
+                1,
+            )
+            rec.send_columns(
+                "/world/slave/env/body",
+                indexes=idx,
+                columns=rr.LineStrips2D.columns(strips=strips).partition([1] * n),
+            )
 
 
 FORCE_SCALE_M_PER_N = 0.005  # arrows of the tip forces in the 2-D view: 20 N -> 0.1 m
@@ -312,31 +359,42 @@ def send_rows(rec, side: str, rows: np.ndarray, geom: Geometry, arm: _ArmDecimat
         pts = arm_points(rows[k, COL["q1"]], rows[k, COL["q2"]], geom.l1, geom.l2)
         n = len(k)
         tk = [time_column(t[k])]
-        rec.send_columns(f"/world/{side}", indexes=tk,
-                         columns=rr.LineStrips2D.columns(strips=pts).partition([1] * n))
-        rec.send_columns(f"/world/{side}", indexes=tk,
-                         columns=rr.Points2D.columns(positions=pts.reshape(n * 3, 2)).partition([3] * n))
+        rec.send_columns(
+            f"/world/{side}",
+            indexes=tk,
+            columns=rr.LineStrips2D.columns(strips=pts).partition([1] * n),
+        )
+        rec.send_columns(
+            f"/world/{side}",
+            indexes=tk,
+            columns=rr.Points2D.columns(positions=pts.reshape(n * 3, 2)).partition([3] * n),
+        )
         # the tip force: F_e of the slave on its environment, F_h of the operator on the master
         fx, fy = ("fe_x", "fe_y") if side == "slave" else ("fh_x", "fh_y")
         if fx in COL:
             f = np.stack([rows[k, COL[fx]], -rows[k, COL[fy]]], 1) * FORCE_SCALE_M_PER_N
             ok = np.all(np.isfinite(f), 1)
             if ok.any():
-                rec.send_columns(f"/world/{side}/force", indexes=[time_column(t[k][ok])],
-                                 columns=rr.Arrows2D.columns(origins=pts[ok, 2], vectors=f[ok]))
+                rec.send_columns(
+                    f"/world/{side}/force",
+                    indexes=[time_column(t[k][ok])],
+                    columns=rr.Arrows2D.columns(origins=pts[ok, 2], vectors=f[ok]),
+                )
         if side == "slave":
             geom.send_moving(rec, t[k], rows[k])
 
 
 def send_net(rec, direction: str, rows: np.ndarray) -> None:
-    """rows: (n, 3) of t_s, target_ms, measured_ms -> /net/<direction>/delay_ms [target, measured]."""
+    """rows (n, 3): t_s, target_ms, measured_ms -> /net/<direction>/delay_ms [target, measured]."""
     import rerun as rr
 
     if rows.shape[0] == 0:
         return
-    rec.send_columns(f"/net/{direction}/delay_ms",
-                     indexes=[time_column(rows[:, 0])],
-                     columns=rr.Scalars.columns(scalars=rows[:, 1:3]))
+    rec.send_columns(
+        f"/net/{direction}/delay_ms",
+        indexes=[time_column(rows[:, 0])],
+        columns=rr.Scalars.columns(scalars=rows[:, 1:3]),
+    )
 
 
 def send_events(rec, events: list[tuple[float, str, str]]) -> None:
@@ -346,12 +404,14 @@ def send_events(rec, events: list[tuple[float, str, str]]) -> None:
     if not events:
         return
     events = sorted(events, key=lambda e: e[0])
-    rec.send_columns("/events", indexes=[time_column([e[0] for e in events])],
-                     columns=rr.TextLog.columns(text=[e[1] for e in events],
-                                                level=[e[2] for e in events]))
+    rec.send_columns(
+        "/events",
+        indexes=[time_column([e[0] for e in events])],
+        columns=rr.TextLog.columns(text=[e[1] for e in events], level=[e[2] for e in events]),
+    )
 
 
-# ----- the recording ---------------------------------------------------------------------------
+# ----- the recording -----------------------------------------------------------------------------
 def open_recording(args, session: str, window_s: float | None, geom: Geometry):
     """A RecordingStream (app `teleop`, recording id = session) with the sinks the Rerun flags
     ask for, the blueprint as default and the static styling sent. Returns (rec, serve_url)."""
@@ -375,7 +435,9 @@ def open_recording(args, session: str, window_s: float | None, geom: Geometry):
                 rec.spawn(connect=False)
                 urls.append(DEFAULT_URL)
             else:
-                print("teleop: --spawn ignored: no display (use --serve or --save)", file=sys.stderr)
+                print(
+                    "teleop: --spawn ignored: no display (use --serve or --save)", file=sys.stderr
+                )
         if getattr(a, "url", None) or getattr(a, "rerun_connect", False):
             url = a.url or DEFAULT_URL
             if url not in urls:
@@ -403,8 +465,15 @@ class _Sender:
     """Drains the rings and the event items into the recording; one call per send period.
     Runs on the background thread, or in the sender process."""
 
-    def __init__(self, rec, role: str, geom: Geometry, arm_period_s: float,
-                 rings: dict[str, Ring], read_items):
+    def __init__(
+        self,
+        rec,
+        role: str,
+        geom: Geometry,
+        arm_period_s: float,
+        rings: dict[str, Ring],
+        read_items,
+    ):
         self.rec = rec
         self.role = role
         self.side = role if role in ("master", "slave") else "master"
@@ -416,8 +485,14 @@ class _Sender:
         self.counter_names: dict[str, list] = {}
         self.last_t = 0.0
         self.reported_drops = 0
-        self.stats = {"batches": 0, "rows_sent": 0, "max_batch_ms": 0.0, "thread_cpu_s": 0.0,
-                      "errors": 0, "last_error": None}
+        self.stats = {
+            "batches": 0,
+            "rows_sent": 0,
+            "max_batch_ms": 0.0,
+            "thread_cpu_s": 0.0,
+            "errors": 0,
+            "last_error": None,
+        }
 
     def drain(self) -> None:
         import rerun as rr
@@ -444,16 +519,27 @@ class _Sender:
                     if self.counter_names.get(d) != names:
                         rec.log(f"/net/{d}/counters", rr.SeriesLines(names=names), static=True)
                         self.counter_names[d] = names
-                    rec.send_columns(f"/net/{d}/counters", indexes=[time_column([t])],
-                                     columns=rr.Scalars.columns(scalars=np.array([vals], float)))
+                    rec.send_columns(
+                        f"/net/{d}/counters",
+                        indexes=[time_column([t])],
+                        columns=rr.Scalars.columns(scalars=np.array([vals], float)),
+                    )
             drops = sum(r.dropped for r in self.rings.values()) + self.extra_drops()
             if drops > self.reported_drops:
-                texts.append((self.last_t, f"{self.role}: telemetry dropped "
-                              f"{drops - self.reported_drops} rows/events (total {drops}); "
-                              "the control loop was not slowed", "WARN"))
+                texts.append(
+                    (
+                        self.last_t,
+                        (
+                            f"{self.role}: telemetry dropped "
+                            f"{drops - self.reported_drops} rows/events (total {drops}); "
+                            "the control loop was not slowed"
+                        ),
+                        "WARN",
+                    )
+                )
                 self.reported_drops = drops
             send_events(rec, texts)
-        except Exception as exc:  # never take the station down for a plot
+        except Exception as exc:  # noqa: BLE001 - never take the station down for a plot
             self.stats["errors"] += 1
             if self.stats["last_error"] is None:
                 print(f"teleop: telemetry error (continuing): {exc!r}", file=sys.stderr)
@@ -492,10 +578,19 @@ class Telemetry:
     same work on a thread in this process.
     """
 
-    def __init__(self, args, session: str, role: str, scenario_values: dict, *,
-                 send_period_s: float = SEND_PERIOD_S, arm_period_s: float = ARM_PERIOD_S,
-                 ring_rows: int = RING_ROWS, window_s: float | None = 10.0,
-                 sender: str = "process"):
+    def __init__(
+        self,
+        args,
+        session: str,
+        role: str,
+        scenario_values: dict,
+        *,
+        send_period_s: float = SEND_PERIOD_S,
+        arm_period_s: float = ARM_PERIOD_S,
+        ring_rows: int = RING_ROWS,
+        window_s: float | None = 10.0,
+        sender: str = "process",
+    ):
         if role not in ROLES:
             raise ValueError(f"role must be one of {', '.join(ROLES)}, not {role!r}")
         if sender not in ("process", "thread"):
@@ -516,8 +611,11 @@ class Telemetry:
         self.url: str | None = None  # where a viewer can connect (with --serve)
         self.stats: dict = {}
         self.events_dropped = 0
-        self._rings = {"rows": Ring(len(COLUMNS), ring_rows), "m2s": Ring(3, ring_rows),
-                       "s2m": Ring(3, ring_rows)}
+        self._rings = {
+            "rows": Ring(len(COLUMNS), ring_rows),
+            "m2s": Ring(3, ring_rows),
+            "s2m": Ring(3, ring_rows),
+        }
         self._items: deque = deque()
         self._items_max = 4096
         self._fd: int | None = None  # process mode: the event pipe's write end
@@ -558,20 +656,24 @@ class Telemetry:
         if self.sender == "process":
             try:
                 self._start_process()
-            except Exception as exc:  # a station runs without plots rather than not at all
-                print(f"teleop: telemetry sender process failed ({exc!r}); using a thread",
-                      file=sys.stderr)
+            except Exception as exc:  # noqa: BLE001 - better without plots than not at all
+                print(
+                    f"teleop: telemetry sender process failed ({exc!r}); using a thread",
+                    file=sys.stderr,
+                )
                 self._cleanup_process()
                 self.sender = "thread"
         if self.sender == "thread":
             rec, self.url = open_recording(self.args, self.session, self.window_s, self.geom)
             self.rec = rec
-            self._sender = _Sender(rec, self.role, self.geom, self.arm_period_s,
-                                   self._rings, self._pop_items)
+            self._sender = _Sender(
+                rec, self.role, self.geom, self.arm_period_s, self._rings, self._pop_items
+            )
             self._sender.extra_drops = lambda: self.events_dropped
             self.stats = self._sender.stats
-            self._thread = threading.Thread(target=self._run_thread, daemon=True,
-                                            name=f"telemetry-{self.role}")
+            self._thread = threading.Thread(
+                target=self._run_thread, daemon=True, name=f"telemetry-{self.role}"
+            )
             self._thread.start()
         atexit.register(self.close)
         return self
@@ -597,10 +699,20 @@ class Telemetry:
         os.set_blocking(w_fd, False)
         c_r, c_w = os.pipe()  # "ready" and the final stats, sender -> station (its stdout may
         # be the recording itself, with --stdout)
-        cfg = {"mmap": path, "ncols": ncols, "rows": self.ring_rows, "fd": r_fd, "ctl_fd": c_w,
-               "argv": rerun_argv(self.args), "session": self.session, "role": self.role,
-               "geom": self.geom.values, "window_s": self.window_s,
-               "period": self.send_period_s, "arm_period": self.arm_period_s}
+        cfg = {
+            "mmap": path,
+            "ncols": ncols,
+            "rows": self.ring_rows,
+            "fd": r_fd,
+            "ctl_fd": c_w,
+            "argv": rerun_argv(self.args),
+            "session": self.session,
+            "role": self.role,
+            "geom": self.geom.values,
+            "window_s": self.window_s,
+            "period": self.send_period_s,
+            "arm_period": self.arm_period_s,
+        }
         import json
 
         env = dict(os.environ)
@@ -609,7 +721,10 @@ class Telemetry:
         try:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "shared.telemetry", "--sender", json.dumps(cfg)],
-                stdin=subprocess.DEVNULL, pass_fds=(r_fd, c_w), env=env)
+                stdin=subprocess.DEVNULL,
+                pass_fds=(r_fd, c_w),
+                env=env,
+            )
         finally:
             os.close(r_fd)
             os.close(c_w)
@@ -667,8 +782,9 @@ class Telemetry:
         """netem: one packet's target and measured one-way delay, at its session time t."""
         self._rings[direction].push((t, target_ms, measured_ms))
 
-    def net_packet(self, direction: str, payload: bytes, target_s: float,
-                   clocks_shared: bool = True) -> None:
+    def net_packet(
+        self, direction: str, payload: bytes, target_s: float, clocks_shared: bool = True
+    ) -> None:
         """netem, as it releases a packet of ours: its delay at the packet's session time.
 
         measured = now - the sender's t_wall_ns (bytes 24..32): one-way sender -> release, true
@@ -691,7 +807,9 @@ class Telemetry:
         """netem: its per-direction counters (received, delivered, lost, ...), ~10 Hz. t=None:
         at the session time of the last packet seen by net_packet()."""
         t = self._last_net_t if t is None else t
-        self._item(("counters", float(t), direction, list(stats), [float(x) for x in stats.values()]))
+        self._item(
+            ("counters", float(t), direction, list(stats), [float(x) for x in stats.values()])
+        )
 
     def watch(self, station=None, pacer=None) -> None:
         """Forward `station.events` and `pacer.overruns` to /events from a light thread that
@@ -700,8 +818,9 @@ class Telemetry:
             return
         self._station, self._pacer = station, pacer
         if self._watch_thread is None:
-            self._watch_thread = threading.Thread(target=self._run_watch, daemon=True,
-                                                  name=f"telemetry-watch-{self.role}")
+            self._watch_thread = threading.Thread(
+                target=self._run_watch, daemon=True, name=f"telemetry-watch-{self.role}"
+            )
             self._watch_thread.start()
 
     def _poll_watched(self, state: dict) -> None:
@@ -709,7 +828,7 @@ class Telemetry:
         if st is not None:
             ev = st.events
             n = len(ev)
-            for t, x in ev[state.get("n_ev", 0):n]:
+            for t, x in ev[state.get("n_ev", 0) : n]:
                 self.event(t, x)
             state["n_ev"] = n
         if pc is not None:
@@ -717,8 +836,12 @@ class Telemetry:
             old = state.get("n_over", 0)
             if n > old:
                 t = pc.ticks * st.dt if st is not None else 0.0
-                self.event(t, f"{self.role}: {n - old} overrun(s) (ticks started a period or "
-                           f"more late; {n} in total)", "WARN")
+                self.event(
+                    t,
+                    f"{self.role}: {n - old} overrun(s) (ticks started a period or "
+                    f"more late; {n} in total)",
+                    "WARN",
+                )
             state["n_over"] = n
 
     def _run_watch(self) -> None:
@@ -742,8 +865,9 @@ class Telemetry:
             return
         send_rows(self.rec, side, trace, self.geom, _ArmDecimator(self.arm_period_s))
 
-    def send_net_trace(self, direction: str, t: np.ndarray, target_ms: np.ndarray,
-                       measured_ms: np.ndarray) -> None:
+    def send_net_trace(
+        self, direction: str, t: np.ndarray, target_ms: np.ndarray, measured_ms: np.ndarray
+    ) -> None:
         if self.rec is None:
             return
         send_net(self.rec, direction, np.stack([t, target_ms, measured_ms], 1))
@@ -780,12 +904,17 @@ class Telemetry:
     def summary(self) -> dict:
         """For a live summary: how the telemetry went (call after close())."""
         st = self.stats
-        return {"sender": self.sender, "dropped": self.dropped, "batches": st.get("batches", 0),
-                "rows_sent": st.get("rows_sent", 0), "errors": st.get("errors", 0),
-                "max_batch_ms": st.get("max_batch_ms"),
-                "sender_cpu_s": st.get("sender_cpu_s", st.get("thread_cpu_s"))}
+        return {
+            "sender": self.sender,
+            "dropped": self.dropped,
+            "batches": st.get("batches", 0),
+            "rows_sent": st.get("rows_sent", 0),
+            "errors": st.get("errors", 0),
+            "max_batch_ms": st.get("max_batch_ms"),
+            "sender_cpu_s": st.get("sender_cpu_s", st.get("thread_cpu_s")),
+        }
 
-    def __enter__(self) -> Telemetry:
+    def __enter__(self) -> Telemetry:  # noqa: PYI034
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -859,7 +988,7 @@ def _sender_main(cfg: dict) -> int:
     return 0
 
 
-# ----- the offline twin ----------------------------------------------------------------------------
+# ----- the offline twin --------------------------------------------------------------------------
 def log_twin_run(args, run, session: str) -> Telemetry:
     """Log a finished TwinRun with the entities of a live run, from its trace arrays (exact).
 
@@ -902,7 +1031,7 @@ def merge_recordings(paths: list[str | Path], out: str | Path) -> Path:
     return out
 
 
-# ----- teleop demo ---------------------------------------------------------------------------------
+# ----- teleop demo -------------------------------------------------------------------------------
 class DemoRecording:
     """Rerun for `teleop demo`: the flags each child process gets, and one file at the end.
 
@@ -921,8 +1050,9 @@ class DemoRecording:
         self.enabled = rerun_enabled(args)
         self.files: list[Path] = []
         self.server = None
-        self.url = getattr(args, "url", None) or (DEFAULT_URL if getattr(args, "rerun_connect", False)
-                                                  else None)
+        self.url = getattr(args, "url", None) or (
+            DEFAULT_URL if getattr(args, "rerun_connect", False) else None
+        )
 
     def start(self) -> DemoRecording:
         import subprocess
@@ -941,11 +1071,19 @@ class DemoRecording:
             port = _free_tcp_port()
             exe = Path(sys.executable).with_name("rerun")
             cmd = [str(exe) if exe.exists() else "rerun", "--serve-web", "--port", str(port)]
-            self.server = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                           stderr=subprocess.DEVNULL, start_new_session=True)
+            self.server = subprocess.Popen(
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
             self.url = f"rerun+http://127.0.0.1:{port}/proxy"
-            print(f"teleop demo: Rerun web viewer served, gRPC at {self.url} "
-                  f"(`rerun {self.url}` opens a native viewer on it)", file=sys.stderr)
+            print(
+                f"teleop demo: Rerun web viewer served, gRPC at {self.url} "
+                f"(`rerun {self.url}` opens a native viewer on it)",
+                file=sys.stderr,
+            )
         return self
 
     def argv(self, role: str) -> list[str]:
@@ -969,8 +1107,11 @@ class DemoRecording:
             files = [f for f in self.files if f.is_file() and f.stat().st_size > 0]
             if files:
                 done = merge_recordings(files, save)
-                print(f"teleop demo: one Rerun recording ({self.session!r}, "
-                      f"{len(files)} processes) in {save}", file=sys.stderr)
+                print(
+                    f"teleop demo: one Rerun recording ({self.session!r}, "
+                    f"{len(files)} processes) in {save}",
+                    file=sys.stderr,
+                )
         if self.server is not None:
             import signal
 
@@ -998,8 +1139,11 @@ def _shell_takes_rerun_flags(role: str) -> bool:
         return False
     if role != "netem":
         return True  # the stations take them through shared/live.py
-    return any("add_rerun_args(" in f.read_text(errors="replace")
-               for d in spec.submodule_search_locations for f in Path(d).glob("*.py"))
+    return any(
+        "add_rerun_args(" in f.read_text(errors="replace")
+        for d in spec.submodule_search_locations
+        for f in Path(d).glob("*.py")
+    )
 
 
 def _free_tcp_port() -> int:
@@ -1010,12 +1154,13 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-# ----- benchmark -----------------------------------------------------------------------------------
+# ----- benchmark ---------------------------------------------------------------------------------
 BENCH_MODES = ("off", "thread", "process")
 
 
-def bench_loop(values: dict, seconds: float = 3.0, blocks: int = 2, modes=BENCH_MODES,
-               role: str = "master") -> list[dict]:
+def bench_loop(
+    values: dict, seconds: float = 3.0, blocks: int = 2, modes=BENCH_MODES, role: str = "master"
+) -> list[dict]:
     """The 1 kHz loop of a live station (Pacer + Station.step, no network) in alternating blocks
     with telemetry off, on with a sender thread, and on with a sender process (saving to a
     temporary file), so all see the same machine load.
@@ -1043,8 +1188,9 @@ def bench_loop(values: dict, seconds: float = 3.0, blocks: int = 2, modes=BENCH_
         args = ap.parse_args([] if mode == "off" else ["--save", os.path.join(tmp, f"b{b}.rrd")])
         st = Station(role, v, record=False)
         n = st.n_ticks
-        tel = Telemetry(args, f"bench-{os.getpid()}", role, v,
-                        sender="thread" if mode == "off" else mode).start()
+        tel = Telemetry(
+            args, f"bench-{os.getpid()}", role, v, sender="thread" if mode == "off" else mode
+        ).start()
         pacer = Pacer(st.dt, spin_s=v.get("live.spin_s", 150e-6), capacity=n)
         tel.watch(st, pacer)
         cost = np.zeros(n)
@@ -1070,16 +1216,24 @@ def bench_loop(values: dict, seconds: float = 3.0, blocks: int = 2, modes=BENCH_
             cpu = 0.0
         s = pacer.stats()
         lat = s["tick_lateness_s"]
-        results.append({
-            "telemetry": mode, "ticks": n, "scheduler": sched,
-            "lateness_us": {k: lat[k] * 1e6 for k in ("p50", "p99", "p999", "max")},
-            "overruns": s["overruns"], "overrun_fraction": s["overrun_fraction"],
-            "tick_call_us": {"p50": float(np.percentile(cost, 50)) / 1e3,
-                             "p99": float(np.percentile(cost, 99)) / 1e3,
-                             "max": float(cost.max()) / 1e3},
-            "sender_cpu_fraction": cpu / wall, "dropped": tel.dropped,
-            "batches": tel.stats.get("batches", 0),
-        })
+        results.append(
+            {
+                "telemetry": mode,
+                "ticks": n,
+                "scheduler": sched,
+                "lateness_us": {k: lat[k] * 1e6 for k in ("p50", "p99", "p999", "max")},
+                "overruns": s["overruns"],
+                "overrun_fraction": s["overrun_fraction"],
+                "tick_call_us": {
+                    "p50": float(np.percentile(cost, 50)) / 1e3,
+                    "p99": float(np.percentile(cost, 99)) / 1e3,
+                    "max": float(cost.max()) / 1e3,
+                },
+                "sender_cpu_fraction": cpu / wall,
+                "dropped": tel.dropped,
+                "batches": tel.stats.get("batches", 0),
+            }
+        )
     for f in Path(tmp).glob("*.rrd"):
         f.unlink()
     Path(tmp).rmdir()
@@ -1087,28 +1241,38 @@ def bench_loop(values: dict, seconds: float = 3.0, blocks: int = 2, modes=BENCH_
 
 
 def format_bench(results: list[dict]) -> str:
-    lines = ["telemetry  ticks  lateness p50 / p99 / p99.9 / max (us)   overruns      "
-             "tick() p50 / p99 / max (us)   sender CPU  dropped"]
+    lines = [
+        (
+            "telemetry  ticks  lateness p50 / p99 / p99.9 / max (us)   overruns      "
+            "tick() p50 / p99 / max (us)   sender CPU  dropped"
+        )
+    ]
     for r in results:
         la, tc = r["lateness_us"], r["tick_call_us"]
         lines.append(
             f"{r['telemetry']:9}  {r['ticks']:5}  {la['p50']:7.1f} / {la['p99']:7.1f} / "
-            f"{la['p999']:7.1f} / {la['max']:8.1f}   {r['overruns']:4} ({r['overrun_fraction']:.2%})"
+            f"{la['p999']:7.1f} / {la['max']:8.1f}   "
+            f"{r['overruns']:4} ({r['overrun_fraction']:.2%})"
             f"   {tc['p50']:5.2f} / {tc['p99']:5.2f} / {tc['max']:7.2f}       "
-            f"{r['sender_cpu_fraction']:6.1%}  {r['dropped']}")
-    lines.append(f"scheduler: {results[0]['scheduler']}; sender CPU: thread = its Python thread, "
-                 "process = the whole sender process")
+            f"{r['sender_cpu_fraction']:6.1%}  {r['dropped']}"
+        )
+    lines.append(
+        f"scheduler: {results[0]['scheduler']}; sender CPU: thread = its Python thread, "
+        "process = the whole sender process"
+    )
     return "\n".join(lines)
 
 
-def telemetry_tick_cost(scenario_name: str = "paper-damping", seconds: float = 3.0,
-                        blocks: int = 2) -> list[dict]:
+def telemetry_tick_cost(
+    scenario_name: str = "paper-damping", seconds: float = 3.0, blocks: int = 2
+) -> list[dict]:
     """Print and return `bench_loop` for a scenario (also `python -m shared.telemetry`)."""
     from . import scenario
 
     res = bench_loop(scenario.load(scenario_name, []).values, seconds, blocks)
     print(format_bench(res))
     return res
+
 
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--sender":

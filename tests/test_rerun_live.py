@@ -13,9 +13,8 @@ import json
 from collections import defaultdict
 
 import numpy as np
-from rerun.chunk import RrdReader
-
 from conftest import teleop
+from rerun.chunk import RrdReader
 
 SIDES = ("master", "slave")
 
@@ -23,12 +22,24 @@ SIDES = ("master", "slave")
 def test_demo_save_gives_one_recording_of_all_three_processes(tmp_path):
     out = tmp_path / "demo"
     rrd = tmp_path / "run.rrd"
-    r = teleop("demo", "paper-damping", "--duration", "3", "--out", str(out), "--save", str(rrd),
-               "--session", "rr-live-test", timeout=120)
+    r = teleop(
+        "demo",
+        "paper-damping",
+        "--duration",
+        "3",
+        "--out",
+        str(out),
+        "--save",
+        str(rrd),
+        "--session",
+        "rr-live-test",
+        timeout=120,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     rd = RrdReader(rrd)
     assert [(s.application_id, s.recording_id) for s in rd.recordings()] == [
-        ("teleop", "rr-live-test")]
+        ("teleop", "rr-live-test")
+    ]
     rows: dict[str, int] = defaultdict(int)
     times: dict[tuple[str, str], list] = defaultdict(list)
     for ch in rd.stream():

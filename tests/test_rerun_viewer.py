@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import teleop
 
 PIL = pytest.importorskip("PIL.Image")
@@ -33,10 +32,23 @@ def rerun_exe() -> str | None:
 def screenshot(rrd: Path, png: Path, timeout_s: float = 90.0) -> subprocess.CompletedProcess:
     """`rerun FILE --headless --screenshot-to PNG`, in its own process group, always killed."""
     env = dict(os.environ, WGPU_BACKEND="vulkan")
-    p = subprocess.Popen([rerun_exe(), str(rrd), "--port", "auto", "--headless",
-                          "--screenshot-to", str(png), "--window-size", "1280x720"],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                         start_new_session=True)
+    p = subprocess.Popen(
+        [
+            rerun_exe(),
+            str(rrd),
+            "--port",
+            "auto",
+            "--headless",
+            "--screenshot-to",
+            str(png),
+            "--window-size",
+            "1280x720",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        env=env,
+        start_new_session=True,
+    )
     try:
         out, _ = p.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -57,25 +69,35 @@ def near(img: np.ndarray, rgb, tol: int = 40) -> int:
 def test_headless_viewer_renders_a_twin_run(tmp_path):
     if rerun_exe() is None:
         pytest.skip("no rerun executable next to the interpreter or on PATH")
-    r = teleop("sim", "paper-damping", "--set", "run.duration_s=2.0", "--out", str(tmp_path),
-               "--save", str(tmp_path / "run.rrd"))
+    r = teleop(
+        "sim",
+        "paper-damping",
+        "--set",
+        "run.duration_s=2.0",
+        "--out",
+        str(tmp_path),
+        "--save",
+        str(tmp_path / "run.rrd"),
+    )
     assert r.returncode == 0, r.stderr
     png = tmp_path / "shot.png"
     res = screenshot(tmp_path / "run.rrd", png)
     if not png.is_file():
         low = res.stdout.lower()
         if any(k in low for k in ("no graphics adapter", "failed to create", "vulkan", "adapter")):
-            pytest.skip("the headless viewer cannot start here (no Vulkan driver: "
-                        "apt-get install -y mesa-vulkan-drivers libvulkan1): "
-                        + res.stdout.strip().splitlines()[-1][:200])
+            pytest.skip(
+                "the headless viewer cannot start here (no Vulkan driver: "
+                "apt-get install -y mesa-vulkan-drivers libvulkan1): "
+                + res.stdout.strip().splitlines()[-1][:200]
+            )
         pytest.fail(f"viewer exited {res.returncode} without a screenshot:\n{res.stdout[-2000:]}")
     img = np.asarray(PIL.open(png).convert("RGB"))
     assert img.shape[0] >= 720 and img.shape[1] >= 1280
     # not blank: many colours, and the background is far from covering everything
     flat = img.reshape(-1, 3)
-    colours = np.unique(flat[:: 7], axis=0)
+    colours = np.unique(flat[::7], axis=0)
     assert len(colours) > 200, len(colours)
-    _, counts = np.unique(flat[:: 7], axis=0, return_counts=True)
+    _, counts = np.unique(flat[::7], axis=0, return_counts=True)
     assert counts.max() / counts.sum() < 0.9
     # and the data is drawn: master (blue) and slave (orange) series and arms cover > 0.25 % of
     # the image each (a screenshot of a recording without them: < 0.1 %, from warning icons)

@@ -20,15 +20,21 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
+from conftest import ROOT, teleop
 from rerun.chunk import RrdReader
 
 from shared import scenario
 from shared.bus import add_zenoh_args
 from shared.station import COL, Station
-from shared.telemetry import (APP_ID, Ring, Telemetry, add_rerun_args, merge_recordings,
-                              rerun_argv, rerun_enabled)
-
-from conftest import ROOT, teleop
+from shared.telemetry import (
+    APP_ID,
+    Ring,
+    Telemetry,
+    add_rerun_args,
+    merge_recordings,
+    rerun_argv,
+    rerun_enabled,
+)
 
 SIDES = ("master", "slave")
 
@@ -44,7 +50,8 @@ def read_entities(path) -> dict[str, dict]:
     in ns per component, "cols", "static"}, from every recording chunk of the file in file order
     (as a viewer ingests it)."""
     out: dict[str, dict] = defaultdict(
-        lambda: {"t": [], "v": [], "cols": set(), "static": [], "tc": defaultdict(list)})
+        lambda: {"t": [], "v": [], "cols": set(), "static": [], "tc": defaultdict(list)}
+    )
     for ch in RrdReader(path).stream():
         rb = ch.to_record_batch()
         e = out[ch.entity_path]
@@ -64,8 +71,12 @@ def read_entities(path) -> dict[str, dict]:
             e["v"].extend(rb.column("Scalars:scalars").to_pylist())
         elif "TextLog:text" in names:
             e["t"].extend(t_ns)
-            e["v"].extend((txt[0], lvl[0]) for txt, lvl in zip(
-                rb.column("TextLog:text").to_pylist(), rb.column("TextLog:level").to_pylist()))
+            e["v"].extend(
+                (txt[0], lvl[0])
+                for txt, lvl in zip(
+                    rb.column("TextLog:text").to_pylist(), rb.column("TextLog:level").to_pylist()
+                )
+            )
     for e in out.values():
         e["t"] = np.array(e["t"], dtype=np.int64) * 1e-9
     return dict(out)
@@ -75,15 +86,23 @@ def read_entities(path) -> dict[str, dict]:
 def twin_run(tmp_path_factory):
     """`teleop sim` of a short paper-damping run with --save, as a user would type it."""
     d = tmp_path_factory.mktemp("twin")
-    r = teleop("sim", "paper-damping", "--set", "run.duration_s=3.0", "--out", str(d),
-               "--save", str(d / "run.rrd"))
+    r = teleop(
+        "sim",
+        "paper-damping",
+        "--set",
+        "run.duration_s=3.0",
+        "--out",
+        str(d),
+        "--save",
+        str(d / "run.rrd"),
+    )
     assert r.returncode == 0, r.stderr
     summ = json.loads((d / "summary.json").read_text())
     return d, summ, read_entities(d / "run.rrd")
 
 
 def test_twin_recording_is_one_teleop_recording_with_footer(twin_run):
-    d, summ, _ = twin_run
+    d, _, _ = twin_run
     rd = RrdReader(d / "run.rrd")
     recs = rd.recordings()
     assert len(recs) == 1 and recs[0].application_id == APP_ID
@@ -96,8 +115,14 @@ def test_twin_recording_holds_both_stations_entities(twin_run):
     _, summ, ents = twin_run
     for side in SIDES:
         n = summ[side]["ticks"]
-        for p in (f"/{side}/q", f"/{side}/tau", f"/{side}/theta", f"/{side}/W_norm",
-                  f"/{side}/error/j1", f"/{side}/error/j2"):
+        for p in (
+            f"/{side}/q",
+            f"/{side}/tau",
+            f"/{side}/theta",
+            f"/{side}/W_norm",
+            f"/{side}/error/j1",
+            f"/{side}/error/j2",
+        ):
             assert p in ents, p
             assert len(ents[p]["t"]) == n, (p, len(ents[p]["t"]), n)
         assert len(ents[f"/{side}/error/j1"]["v"][0]) == 3  # [e, +rho, -rho]
@@ -160,12 +185,28 @@ def test_rerun_connect_does_not_clash_with_zenoh_connect():
     ap = argparse.ArgumentParser()
     add_zenoh_args(ap)
     add_rerun_args(ap)
-    a = ap.parse_args(["--connect", "tcp/10.0.0.2:7447", "--connect", "udp/10.0.0.2:7447",
-                       "--url", "rerun+http://10.0.0.9:9876/proxy", "--save", "x.rrd", "--headless"])
+    a = ap.parse_args(
+        [
+            "--connect",
+            "tcp/10.0.0.2:7447",
+            "--connect",
+            "udp/10.0.0.2:7447",
+            "--url",
+            "rerun+http://10.0.0.9:9876/proxy",
+            "--save",
+            "x.rrd",
+            "--headless",
+        ]
+    )
     assert a.connect == ["tcp/10.0.0.2:7447", "udp/10.0.0.2:7447"]
     assert a.url == "rerun+http://10.0.0.9:9876/proxy" and rerun_enabled(a)
-    assert rerun_argv(a) == ["--save", "x.rrd", "--url", "rerun+http://10.0.0.9:9876/proxy",
-                             "--headless"]
+    assert rerun_argv(a) == [
+        "--save",
+        "x.rrd",
+        "--url",
+        "rerun+http://10.0.0.9:9876/proxy",
+        "--headless",
+    ]
     b = ap.parse_args(["--rerun-connect"])
     assert b.connect == [] and b.rerun_connect and rerun_argv(b) == ["--rerun-connect"]
 
@@ -198,8 +239,9 @@ def run_station(tel: Telemetry, role: str, values: dict, ticks: int, hook=None) 
 def test_live_ticks_all_arrive_with_events_and_net(tmp_path, sender):
     sc = scenario.load("paper-damping", ["run.duration_s=1.5"])
     path = tmp_path / "live.rrd"
-    tel = Telemetry(parse("--save", str(path)), "live-test", "master", sc.values,
-                    sender=sender).start()
+    tel = Telemetry(
+        parse("--save", str(path)), "live-test", "master", sc.values, sender=sender
+    ).start()
     assert tel.sender == sender
 
     def hook(k, st):
@@ -218,14 +260,19 @@ def test_live_ticks_all_arrive_with_events_and_net(tmp_path, sender):
     q = np.array(ents["/master/q"]["v"])
     tr = st.recorded()
     assert len(q) == 1500 and np.array_equal(q, tr[:, [COL["q1"], COL["q2"]]])
-    assert np.array_equal(ents["/master/q"]["tc"]["Scalars:scalars"],
-                          np.round(tr[:, COL["t"]] * 1e9).astype(np.int64))
+    assert np.array_equal(
+        ents["/master/q"]["tc"]["Scalars:scalars"], np.round(tr[:, COL["t"]] * 1e9).astype(np.int64)
+    )
     ev = sorted(zip(ents["/events"]["t"], ents["/events"]["v"]))
-    assert [v for _, v in ev] == [("master: funnel violated (test line)", "WARN"),
-                                  ("master: safe stop (test reason)", "WARN")]
+    assert [v for _, v in ev] == [
+        ("master: funnel violated (test line)", "WARN"),
+        ("master: safe stop (test reason)", "WARN"),
+    ]
     assert abs(ev[1][0] - 0.7) < 1e-9
     net = np.array(ents["/net/m2s/delay_ms"]["v"])
-    assert net.shape == (150, 2) and np.allclose(net[:, 1] - net[:, 0], np.arange(0, 1500, 10) * 1e-3)
+    assert net.shape == (150, 2) and np.allclose(
+        net[:, 1] - net[:, 0], np.arange(0, 1500, 10) * 1e-3
+    )
     assert ents["/net/s2m/counters"]["v"] == [[10.0, 9.0, 1.0]]
     assert "/slave/q" not in ents or not len(ents["/slave/q"]["t"])
 
@@ -234,8 +281,14 @@ def test_full_ring_drops_are_counted_and_reported(tmp_path):
     sc = scenario.load("paper-damping", ["run.duration_s=1.0"])
     path = tmp_path / "drops.rrd"
     # a sender that wakes only every 10 s and a 64-row ring: most of 1000 ticks must drop
-    tel = Telemetry(parse("--save", str(path)), "drop-test", "slave", sc.values,
-                    send_period_s=10.0, ring_rows=64).start()
+    tel = Telemetry(
+        parse("--save", str(path)),
+        "drop-test",
+        "slave",
+        sc.values,
+        send_period_s=10.0,
+        ring_rows=64,
+    ).start()
     st = Station("slave", sc.values)
     for k in range(1000):
         st.step(k, ())
@@ -270,8 +323,13 @@ os.kill(os.getpid(), signal.SIGKILL)
 
 def test_killed_station_leaves_a_complete_file(tmp_path):
     path = tmp_path / "crash.rrd"
-    r = subprocess.run([sys.executable, "-c", CRASH_CHILD, str(path)], cwd=ROOT, timeout=60,
-                       capture_output=True, text=True)
+    r = subprocess.run(  # noqa: PLW1510
+        [sys.executable, "-c", CRASH_CHILD, str(path)],
+        cwd=ROOT,
+        timeout=60,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == -signal.SIGKILL and "killing" in r.stdout, r.stderr
     ents = read_entities(path)
     # the sender process outlives the station, drains the shared ring and closes the file
@@ -296,8 +354,12 @@ for k in range(500):
     tel.tick(st.last_row)
 tel.close()
 """
-    ps = [subprocess.Popen([sys.executable, "-c", child, side, str(tmp_path / f"{side}.rrd")],
-                           cwd=ROOT) for side in SIDES]
+    ps = [
+        subprocess.Popen(
+            [sys.executable, "-c", child, side, str(tmp_path / f"{side}.rrd")], cwd=ROOT
+        )
+        for side in SIDES
+    ]
     assert [p.wait(timeout=60) for p in ps] == [0, 0]
     out = merge_recordings([tmp_path / f"{s}.rrd" for s in SIDES], tmp_path / "both.rrd")
     recs = RrdReader(out).recordings()
@@ -333,8 +395,16 @@ def test_tick_costs_a_small_fraction_of_a_station_step():
 def test_twin_of_a_contact_scenario_draws_the_environment_and_tip_force(tmp_path):
     if "fe_x" not in COL or "wall-contact" not in scenario.builtin_names():
         pytest.skip("no contact environment in this tree")
-    r = teleop("sim", "wall-contact", "--set", "run.duration_s=1.0", "--out", str(tmp_path),
-               "--save", str(tmp_path / "run.rrd"))
+    r = teleop(
+        "sim",
+        "wall-contact",
+        "--set",
+        "run.duration_s=1.0",
+        "--out",
+        str(tmp_path),
+        "--save",
+        str(tmp_path / "run.rrd"),
+    )
     assert r.returncode == 0, r.stderr
     sc = scenario.load("wall-contact", [])
     ents = read_entities(tmp_path / "run.rrd")
@@ -366,8 +436,9 @@ tel.close()
 def test_stdout_is_the_recording_itself(tmp_path):
     """--stdout: the sender process writes the .rrd stream to the station's standard output
     (its own handshake uses another pipe), ready for `| rerun -`."""
-    r = subprocess.run([sys.executable, "-c", STDOUT_CHILD], cwd=ROOT, timeout=60,
-                       capture_output=True)
+    r = subprocess.run(  # noqa: PLW1510
+        [sys.executable, "-c", STDOUT_CHILD], cwd=ROOT, timeout=60, capture_output=True
+    )
     assert r.returncode == 0, r.stderr.decode()
     path = tmp_path / "stdout.rrd"
     path.write_bytes(r.stdout)

@@ -13,6 +13,7 @@ import json
 from collections import defaultdict
 
 import numpy as np
+import pytest
 from conftest import teleop
 from rerun.chunk import RrdReader
 
@@ -70,3 +71,66 @@ def test_demo_save_gives_one_recording_of_all_three_processes(tmp_path):
             continue
         t = np.concatenate([np.asarray(c) for c in chunks])
         assert np.all(np.diff(t) >= 0), (path, comp)
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a recorder stopped by SIGINT
+def test_demo_streams_live_to_one_recorder(tmp_path):
+    """--url: the three processes stream, live, to one gRPC endpoint (here a recorder,
+    `rerun --save`, standing in for a viewer on another machine): one recording of all three."""
+    import os
+    import shutil
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("rerun")
+    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    hub = tmp_path / "hub.rrd"
+    rec = subprocess.Popen(
+        [exe, "--port", str(port), "--save", str(hub)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        time.sleep(1.5)
+        r = teleop(
+            "demo",
+            "paper-damping",
+            "--duration",
+            "2",
+            "--out",
+            str(tmp_path / "demo"),
+            "--session",
+            "rr-hub-test",
+            "--url",
+            f"rerun+http://127.0.0.1:{port}/proxy",
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stdout + r.stderr
+        time.sleep(1.0)  # the recorder writes what it received
+    finally:
+        os.killpg(rec.pid, signal.SIGINT)
+        try:
+            rec.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(rec.pid, signal.SIGKILL)
+            rec.wait(10)
+    rd = RrdReader(hub)
+    assert [(s.application_id, s.recording_id) for s in rd.recordings()] == [
+        ("teleop", "rr-hub-test")
+    ]
+    rows: dict[str, int] = defaultdict(int)
+    for ch in rd.stream():
+        if not ch.is_static:
+            rows[ch.entity_path] += ch.num_rows
+    for side in SIDES:
+        assert rows[f"/{side}/error/j1"] == 2000, rows
+    for d in ("m2s", "s2m"):
+        assert rows[f"/net/{d}/delay_ms"] > 0 and rows[f"/net/{d}/counters"] > 0

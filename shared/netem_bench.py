@@ -102,7 +102,7 @@ class NetemProcess:
             self.proc.wait(5)
 
 
-class Station:
+class HarnessStation:
     """One side of the harness: a Zenoh session publishing `role/tx`, recording `role/rx`."""
 
     def __init__(self, zenoh_mod, role: str, session: str, endpoint: str, mode: str, n_max: int):
@@ -181,12 +181,12 @@ def run_loopback(scenario: str = "paper-damping", sets: list[str] | None = None,
                       stats_path=tmp / "netem-stats.json")
     result: dict[str, Any] = {"scenario": sc.name, "duration_s": duration_s, "rate_hz": rate_hz,
                               "transport": transport, "mode": mode}
-    stations: dict[str, Station] = {}
+    stations: dict[str, HarnessStation] = {}
     try:
         nm.start()
         ep = bus.endpoint(transport, "127.0.0.1", port)
         for role in ("master", "slave"):
-            stations[role] = Station(zenoh, role, session, ep, mode, n + 10)
+            stations[role] = HarnessStation(zenoh, role, session, ep, mode, n + 10)
         stats_msgs: list[dict] = []
         stats_sub = stations["master"].zs.declare_subscriber(
             bus.stats_key(session), lambda s: stats_msgs.append(json.loads(s.payload.to_bytes())))

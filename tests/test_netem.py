@@ -142,3 +142,40 @@ def test_short_payloads_are_relayed_uncompensated():
     assert sent == [b"hi", bytes(24) + (wall - 300_000).to_bytes(8, "little")]
     d = relay.dirs["m2s"]
     assert d.untimed == 1 and d.hops[0] == pytest.approx(300.0)
+
+
+def test_bus_config_keys_and_a_two_session_loopback_exchange(tmp_path):
+    ap = argparse.ArgumentParser()
+    bus.add_zenoh_args(ap)
+    port = bus.free_port("tcp")
+    a = bus.zenoh_config(ap.parse_args(["--listen", f"127.0.0.1:{port}", "--transport", "tcp"]))
+    b = bus.zenoh_config(ap.parse_args(["--connect", f"tcp/127.0.0.1:{port}"]))
+    for c in (a, b):
+        assert json.loads(c.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(c.get_json("scouting/gossip/enabled")) is False
+        assert json.loads(c.get_json("transport/link/tx/queue/size/real_time")) == 16
+    assert json.loads(a.get_json("listen/endpoints")) == [f"tcp/127.0.0.1:{port}"]
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "client", scouting: { gossip: { enabled: true } } }')
+    c = bus.zenoh_config(ap.parse_args(["--zenoh-config", str(f)]))
+    assert json.loads(c.get_json("mode")) == "client"  # the file's, as --mode was not given
+    assert json.loads(c.get_json("scouting/gossip/enabled")) is True  # the file says so
+    with pytest.raises(bus.ConfigError, match="--zenoh-config: file not found"):
+        bus.zenoh_config(ap.parse_args(["--zenoh-config", str(tmp_path / "none.json5")]))
+    assert bus.state_key("s", "master", "tx") == "teleop/s/master/tx/state"
+    assert bus.stats_key("s") == "teleop/s/netem/stats"
+    with zenoh.open(a) as za, zenoh.open(b) as zb:
+        key = bus.state_key("t", "slave", "rx")
+        with bus.RingInbox(zb, key, capacity=8) as inbox:
+            pub = bus.declare_state_publisher(za, key)
+            limit = time.monotonic() + 5
+            got: list[bytes] = []
+            while time.monotonic() < limit and b"end" not in got:
+                for i in range(20):
+                    pub.put(b"%d" % i)
+                pub.put(b"end")
+                time.sleep(0.2)
+                got = inbox.drain()
+            # the ring keeps the newest 8 between two drains, oldest first
+            assert got[-1] == b"end" and len(got) <= 8, got
+            assert inbox.drain() == []  # nothing left: drain never blocks

@@ -323,6 +323,9 @@ def add_netem_commands(sub) -> None:
                    default="auto", help="passed to netem")
     p.add_argument("--realtime", choices=("main", "all", "off"), default="main",
                    help="passed to netem")
+    p.add_argument("--netem-arg", dest="netem_args", action="append", default=[],
+                   metavar="ARG", help="extra argument for netem (repeatable), e.g. "
+                   "--netem-arg=--spin-us=200")
     p.add_argument("--hogs", type=int, default=0, metavar="N",
                    help="run N busy-loop processes meanwhile (CPU load), killed at the end")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON")
@@ -430,7 +433,7 @@ def cmd_bench_netem(args) -> int:
         r = run_loopback(ref, sets, duration_s=args.duration, rate_hz=args.rate,
                          transport=args.transport, mode=args.mode,
                          netem_args=["--hop-compensation", args.hop_compensation,
-                                     "--realtime", args.realtime])
+                                     "--realtime", args.realtime, *args.netem_args])
     finally:
         for h in hogs:
             h.kill()

@@ -179,3 +179,25 @@ def test_bus_config_keys_and_a_two_session_loopback_exchange(tmp_path):
             # the ring keeps the newest 8 between two drains, oldest first
             assert got[-1] == b"end" and len(got) <= 8, got
             assert inbox.drain() == []  # nothing left: drain never blocks
+
+
+def test_live_loss_is_the_twins_schedule_same_seed_same_lost_packets():
+    """netem builds its channels exactly as the twin does: with the same seed the same packets
+    (by arrival index) are lost, live and in virtual time."""
+    from shared import scenario
+    from shared.twin import make_channels
+
+    sets = ["network.m2s.delay_s=0.02", "network.s2m.delay_s=0.02", "network.m2s.loss=0.05",
+            "network.m2s.ge_p=0.01", "network.m2s.ge_r=0.3", "run.seed=11"]
+    r = run_loopback("paper-damping", sets, duration_s=2.0)
+    x = r["m2s"]
+    got = set(np.round(x["t_send_s"] * 1000).astype(int))
+    live_lost = {k for k in range(x["sent"]) if k not in got}
+    ch = make_channels(scenario.load("paper-damping", sets).values)["m2s"]
+    warm = r["netem"]["m2s"]["received"] - x["sent"]  # the warm-up put, if it got through
+    assert warm in (0, 1), r["netem"]["m2s"]
+    for _ in range(warm):
+        ch.send(0.0, b"")
+    expected = {k for k in range(x["sent"]) if ch.send(0.0, b"x") == 0}
+    assert r["netem"]["m2s"]["lost"] == len(expected) > 100
+    assert expected <= live_lost and len(live_lost - expected) <= 0.05 * x["sent"]

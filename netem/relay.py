@@ -47,7 +47,6 @@ HOP_MAX_NS = 1_000_000_000  # a measured inbound hop outside [0, 1 s) is not tru
 INBOX_CAP = 20000  # arrivals waiting for the main thread, per process (more -> dropped, counted)
 HIST_BIN_US = 1.0
 HIST_BINS = 200_000  # release-error histogram: 1 us bins up to 200 ms (bounded memory)
-LOOPBACK = ("127.", "localhost", "[::1]", "::1")
 TEL_COUNTERS = ("received", "delivered", "lost", "dropped", "duplicated", "reordered", "queued")
 
 
@@ -350,24 +349,8 @@ class Relay:
 
 
 def _loopback_only(conf) -> bool:
-    """True if the configuration names endpoints and every one is on loopback (Zenoh's default
-    "any port" listeners, `...:0`, are not counted: nobody can be told to connect to them)."""
-    try:
-        mode = json.loads(conf.get_json("mode")) or "peer"
-    except Exception:  # noqa: BLE001
-        mode = "peer"
-    eps: list[str] = []
-    for key in ("listen/endpoints", "connect/endpoints"):
-        try:
-            v = json.loads(conf.get_json(key))
-        except Exception:  # noqa: BLE001
-            continue
-        if isinstance(v, dict):
-            v = v.get(mode) or []
-        eps.extend(e for e in v if isinstance(e, str) and not e.endswith(":0"))
-    if not eps:
-        return False
-    return all(e.split("/", 1)[-1].startswith(LOOPBACK) for e in eps)
+    """Every endpoint on loopback (see shared.bus.loopback_only): one machine, one clock."""
+    return bus.loopback_only(conf)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -22,6 +22,8 @@ MODES = ("peer", "client", "router")
 TRANSPORTS = ("udp", "tcp")
 REAL_TIME_QUEUE = 16  # transport/link/tx/queue/size/real_time: 0 lost under CPU load (NOTES.md)
 LEASE_MS = 1000  # transport/link/tx/lease: liveliness loss seen in ~0.75 s over UDP (NOTES.md)
+UDP_BATCH = 1400  # transport/link/tx/batch_size for UDP beyond loopback (1500-byte MTU, NOTES.md)
+LOOPBACK = ("127.", "localhost", "[::1]", "::1")
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -82,7 +84,8 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
 
     Start from `--zenoh-config FILE` if given (else Zenoh's defaults); then, unless the file sets
     them: multicast scouting off, gossip off, `transport/link/tx/queue/size/real_time` = 16 and
-    `transport/link/tx/lease` = 1000 ms. `--mode` is applied when given on the command line or when
+    `transport/link/tx/lease` = 1000 ms, and for UDP beyond loopback `transport/link/tx/batch_size`
+    = 1400 (a 1500-byte MTU). `--mode` is applied when given on the command line or when
     the file has none; `--listen`/`--connect` endpoints replace the file's lists when given
     (bare HOST:PORT gets the `--transport` protocol). Raises ConfigError on a bad file or endpoint.
     """
@@ -114,11 +117,48 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
             _insert(conf, "listen/endpoints", listen)
         if connect:
             _insert(conf, "connect/endpoints", connect)
+        remote_udp = any(e.startswith("udp/") and not _is_loopback(e) for e in endpoints(conf))
+        if remote_udp and json.loads(conf.get_json("transport/link/tx/batch_size")) == 65535:
+            _insert(conf, "transport/link/tx/batch_size", UDP_BATCH)
     except ConfigError:
         raise
     except Exception as exc:  # noqa: BLE001
         raise ConfigError("zenoh", f"bad configuration: {exc}") from None
     return conf
+
+
+def endpoints(conf: zenoh.Config) -> list[str]:
+    """The explicit listen and connect endpoints of a configuration, for its mode (Zenoh's default
+    "any port" listeners, `...:0`, are left out: nobody can be told to connect to them)."""
+    try:
+        mode = json.loads(conf.get_json("mode")) or "peer"
+    except Exception:  # noqa: BLE001
+        mode = "peer"
+    out: list[str] = []
+    for key in ("listen/endpoints", "connect/endpoints"):
+        try:
+            v = json.loads(conf.get_json(key))
+        except Exception:  # noqa: BLE001
+            continue
+        if isinstance(v, dict):
+            v = v.get(mode) or []
+        for e in v or []:
+            if isinstance(e, dict):  # {"strategy": ..., "locators": [...]}
+                out.extend(x for x in e.get("locators", []) if isinstance(x, str))
+            elif isinstance(e, str) and not e.endswith(":0"):
+                out.append(e)
+    return out
+
+
+def _is_loopback(ep: str) -> bool:
+    return ep.split("/", 1)[-1].startswith(LOOPBACK)
+
+
+def loopback_only(conf: zenoh.Config) -> bool:
+    """True if the configuration names endpoints and every one is on loopback: then every peer
+    runs on this machine and shares its wall clock."""
+    eps = endpoints(conf)
+    return bool(eps) and all(_is_loopback(e) for e in eps)
 
 
 def state_key(session: str, role: str, direction: str) -> str:

@@ -155,6 +155,10 @@ def test_bus_config_keys_and_a_two_session_loopback_exchange(tmp_path):
         assert json.loads(c.get_json("scouting/gossip/enabled")) is False
         assert json.loads(c.get_json("transport/link/tx/queue/size/real_time")) == 16
     assert json.loads(a.get_json("listen/endpoints")) == [f"tcp/127.0.0.1:{port}"]
+    remote = bus.zenoh_config(ap.parse_args(["--connect", "10.0.0.1:7447"]))  # udp by default
+    assert json.loads(remote.get_json("connect/endpoints")) == ["udp/10.0.0.1:7447"]
+    assert json.loads(remote.get_json("transport/link/tx/batch_size")) == 1400  # 1500-byte MTU
+    assert json.loads(b.get_json("transport/link/tx/batch_size")) == 65535  # loopback, TCP
     f = tmp_path / "z.json5"
     f.write_text('{ mode: "client", scouting: { gossip: { enabled: true } } }')
     c = bus.zenoh_config(ap.parse_args(["--zenoh-config", str(f)]))

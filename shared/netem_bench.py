@@ -300,7 +300,8 @@ def add_netem_commands(sub) -> None:
     q = psub.add_parser("list", help="the named presets with their one-way figures")
     q.set_defaults(func=cmd_profile_list)
     q = psub.add_parser("show", help="a profile's resolved per-direction timeline")
-    q.add_argument("profile", help="preset name, profile TOML file, or a scenario (name or file)")
+    q.add_argument("profile", help="preset name, profile TOML file, CSV trace, or a scenario "
+                   "(name or file)")
     q.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="scenario override, as for `teleop sim`")
     q.add_argument("--duration", type=float, default=None,
@@ -335,6 +336,10 @@ def add_netem_commands(sub) -> None:
 def _resolve_for_show(ref: str, sets: list[str]):
     from . import profiles, scenario
 
+    if ref.endswith(".csv"):  # a trace: shown as both directions' delay
+        path = json.dumps(str(Path(ref).resolve()))
+        return scenario.load("paper-damping", [f"network.m2s.trace={path}",
+                                               f"network.s2m.trace={path}", *sets])
     is_profile = ref in profiles.preset_names()
     if not is_profile and ref.endswith(".toml") and Path(ref).is_file():
         import tomllib

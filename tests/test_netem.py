@@ -205,3 +205,32 @@ def test_live_loss_is_the_twins_schedule_same_seed_same_lost_packets():
     expected = {k for k in range(x["sent"]) if ch.send(0.0, b"x") == 0}
     assert r["netem"]["m2s"]["lost"] == len(expected) > 100
     assert expected <= live_lost and len(live_lost - expected) <= 0.05 * x["sent"]
+
+
+def test_live_jitter_follows_the_same_channel_model_packet_by_packet():
+    """Correlated normal jitter live: each packet's measured delay is the one the same channel
+    (same seed) gives it in virtual time, to within the transport's noise."""
+    from shared import scenario
+    from shared.twin import make_channels
+
+    sets = ["network.m2s.delay_s=0.03", "network.m2s.jitter_s=0.005",
+            "network.m2s.jitter_dist=normal", "network.m2s.jitter_corr_s=0.2",
+            "network.s2m.delay_s=0.02", "run.seed=5"]
+    r = run_loopback("paper-damping", sets, duration_s=2.0)
+    x = r["m2s"]
+    ch = make_channels(scenario.load("paper-damping", sets).values)["m2s"]
+    for _ in range(r["netem"]["m2s"]["received"] - x["sent"]):  # the warm-up put
+        ch.send(0.0, b"")
+    virtual = {}
+    for k in range(x["sent"]):
+        ch.send(k * 1e-3, k.to_bytes(4, "little"))
+        virtual[k] = ch.last_delay_s * 1e3
+    seq = np.round(x["t_send_s"] * 1000).astype(int)
+    # the warm-up came ~0.5 s before packet 0 live (at 0 here): the correlated state differs at
+    # first and converges as exp(-t / 0.2 s); compare from t = 1 s on
+    late = seq >= 1000
+    diff = (x["delay_ms_all"] - np.array([virtual[k] for k in seq]))[late]
+    assert np.std([virtual[k] for k in seq[late]]) > 1.0  # the jitter is really there (ms)
+    # (another seed differs by ~13 ms at the 90th percentile; the transport adds ~0.1-1 ms)
+    assert abs(np.median(diff)) < 0.5 and np.percentile(np.abs(diff), 90) < 2.0, diff
+    assert x["reordered"] == 0  # FIFO

@@ -65,6 +65,8 @@ class AdaptiveFuzzy:
         self.gamma = gamma
         self.kappa = kappa
         self.dt = dt
+        self._w2 = 0.0  # ||W||^2, kept up to date by each step of (13)
+        self._steps = 0
 
     def terms(self, t: float, Z, s1: float, s2: float, frozen: bool):
         """(W^T phi, robust term) at t, then one explicit Euler step of (13), (14)."""
@@ -81,12 +83,21 @@ class AdaptiveFuzzy:
         if not frozen:
             g = self.dt * self.gamma
             a1, a2 = g * s1, g * s2
+            pp = 0.0
             for pk, wk in zip(phi, W):  # (13): dW/dt = -Gamma phi s^T
                 wk[0] -= pk * a1
                 wk[1] -= pk * a2
+                pp += pk * pk
             self.theta = th + self.dt * ns * ns / den  # (14)
+            # ||W - phi a^T||^2 = ||W||^2 - 2 a . (W^T phi) + |phi|^2 |a|^2, exact every 1000
+            self._steps += 1
+            if self._steps % 1000 == 0:
+                self._w2 = sum(w * w for row in W for w in row)
+            else:
+                self._w2 += pp * (a1 * a1 + a2 * a2) - 2.0 * (a1 * w1 + a2 * w2)
         return (w1, w2), rob
 
     @property
     def W_norm(self) -> float:
-        return math.sqrt(sum(w * w for row in self.W for w in row))
+        """Frobenius norm of W (kept incrementally: no pass over W per tick)."""
+        return math.sqrt(max(self._w2, 0.0))

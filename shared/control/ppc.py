@@ -22,21 +22,22 @@ class PPC(Controller):
         e = self.errors(t, q, peer)
         rho = self.rho
         drho_over_rho = f.drho(t) / rho
-        eps, dR, clamped = [0.0, 0.0], [0.0, 0.0], [False, False]
-        for j in (0, 1):
-            x, clamped[j] = f.clamp(e[j] / rho, self.branch[j])
-            eps[j] = f.R(x, self.branch[j])  # (11)
-            dR[j] = f.dR(x, self.branch[j])
-        self.eps, self.clamped = (eps[0], eps[1]), (clamped[0], clamped[1])
-        # (16): x2d = -k1 R'^-1 rho eps + dq_j(t - T_j) + (drho / rho) e
-        x2d = [-self.k1[j] / dR[j] * rho * eps[j] + peer.dq[j] + drho_over_rho * e[j] for j in (0, 1)]
-        dx = (dq[0] - x2d[0], dq[1] - x2d[1])
-        Z = (*peer.ddq, *peer.dq, *peer.q, *dq, *q)
-        wphi, rob = self.ad.terms(t, Z, dx[0], dx[1], self.frozen)
+        b1, b2 = self.branch
+        x1, c1 = f.clamp(e[0] / rho, b1)
+        x2, c2 = f.clamp(e[1] / rho, b2)
+        eps1, eps2 = f.R(x1, b1), f.R(x2, b2)  # (11)
+        dR1, dR2 = f.dR(x1, b1), f.dR(x2, b2)
+        self.eps, self.clamped = (eps1, eps2), (c1, c2)
+        k1, k2 = self.k1, self.k2
+        pdq = peer.dq
+        # (16): x2d = -k1 R'^-1 rho eps + dq_j(t - T_j) + (drho / rho) e;  dx = dq - x2d
+        dx1 = dq[0] - (-k1[0] / dR1 * rho * eps1 + pdq[0] + drho_over_rho * e[0])
+        dx2 = dq[1] - (-k1[1] / dR2 * rho * eps2 + pdq[1] + drho_over_rho * e[1])
+        Z = (*peer.ddq, *pdq, *peer.q, *dq, *q)
+        (w1, w2), (r1, r2) = self.ad.terms(t, Z, dx1, dx2, self.frozen)
         self.theta, self.W_norm = self.ad.theta, self.ad.W_norm
-        return tuple(
-            -self.k2[j] * dx[j] + wphi[j] - dR[j] * eps[j] / rho - rob[j] for j in (0, 1)
-        )  # (25)
+        return (-k2[0] * dx1 + w1 - dR1 * eps1 / rho - r1,  # (25)
+                -k2[1] * dx2 + w2 - dR2 * eps2 / rho - r2)
 
 
 class AFConsistent(Controller):

@@ -11,8 +11,9 @@ briefly (NOTES.md: timer slack 1 ns, SCHED_FIFO where permitted, short final spi
 Accurate delay (hop compensation): a packet of ours carries its sender's wall clock in bytes
 24..32 (ARCHITECTURE §3). When sender and netem share that clock (one machine), the inbound hop
 (arrival - t_wall_ns) is subtracted so that the channel delay counts from the moment the packet
-was sent; mode "both" also subtracts an estimate of the outbound hop (the median inbound hop of
-the opposite direction, the same link the other way). Across machines the clocks differ, so
+was sent; mode "both" also subtracts an estimate of the outbound hop (the 10th percentile of the inbound
+hops of the opposite direction, the same link the other way, capped at 2 ms: a median is inflated
+by queueing in a loaded receiver). Across machines the clocks differ, so
 "auto" turns it off unless every endpoint is on loopback. Payloads shorter than 32 bytes, or with
 an implausible timestamp, are relayed uncompensated and counted.
 """
@@ -44,6 +45,7 @@ PR_SET_TIMERSLACK = 29
 DIRS = {"m2s": ("master", "slave"), "s2m": ("slave", "master")}  # direction -> (from, to)
 HOP_MODES = ("auto", "off", "inbound", "both")
 HOP_MAX_NS = 1_000_000_000  # a measured inbound hop outside [0, 1 s) is not trusted
+OUT_EST_MAX_US = 2000.0  # an outbound-hop estimate is never larger (loopback hops are ~0.2 ms)
 INBOX_CAP = 20000  # arrivals waiting for the main thread, per process (more -> dropped, counted)
 HIST_BIN_US = 1.0
 HIST_BINS = 200_000  # release-error histogram: 1 us bins up to 200 ms (bounded memory)
@@ -131,6 +133,14 @@ class Direction:
 
     def hop_median_us(self) -> float | None:
         return statistics.median(self.hops) if self.hops else None
+
+    def hop_low_us(self) -> float | None:
+        """The 10th percentile of recent inbound hops: the transport's own latency. Queueing in a
+        loaded receiver inflates the median (seen: 60 ms), which would release packets early."""
+        if not self.hops:
+            return None
+        h = sorted(self.hops)
+        return h[len(h) // 10]
 
 
 class Relay:
@@ -235,12 +245,12 @@ class Relay:
         return self.t0_ns + int(min(dues) * 1e9)
 
     def _update_out_estimates(self) -> None:
-        meds = {d: dr.hop_median_us() for d, dr in self.dirs.items()}
+        meds = {d: dr.hop_low_us() for d, dr in self.dirs.items()}
         for d in self.dirs:
             other = "s2m" if d == "m2s" else "m2s"
             est = meds.get(other) if meds.get(other) is not None else meds.get(d)
             if est is not None:
-                self.out_est_us[d] = est
+                self.out_est_us[d] = min(est, OUT_EST_MAX_US)
 
     def snapshot(self, final: bool = False) -> dict[str, Any]:
         """The stats message: per direction counters, target delay, release error, hops."""

@@ -21,10 +21,8 @@ an implausible timestamp, are relayed uncompensated and counted.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
 import json
-import os
 import signal
 import statistics
 import sys
@@ -39,9 +37,9 @@ import zenoh
 
 from shared import bus
 from shared.channel import Channel
+from shared.pacing import set_timer_slack_ns, try_realtime
 from shared.schema import ConfigError
 
-PR_SET_TIMERSLACK = 29
 DIRS = {"m2s": ("master", "slave"), "s2m": ("slave", "master")}  # direction -> (from, to)
 HOP_MODES = ("auto", "off", "inbound", "both")
 HOP_MAX_NS = 1_000_000_000  # a measured inbound hop outside [0, 1 s) is not trusted
@@ -50,24 +48,6 @@ INBOX_CAP = 20000  # arrivals waiting for the main thread, per process (more -> 
 HIST_BIN_US = 1.0
 HIST_BINS = 200_000  # release-error histogram: 1 us bins up to 200 ms (bounded memory)
 TEL_COUNTERS = ("received", "delivered", "lost", "dropped", "duplicated", "reordered", "queued")
-
-
-def set_timer_slack_ns(ns: int = 1) -> bool:
-    """prctl(PR_SET_TIMERSLACK, ns) for the calling thread, via ctypes; False where unsupported."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-def try_realtime(priority: int = 5) -> str:
-    """SCHED_FIFO for the calling thread if permitted, else a note of the fallback."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"SCHED_FIFO {priority}"
-    except (PermissionError, OSError, AttributeError):
-        return "SCHED_OTHER (real-time priority not permitted)"
 
 
 class Hist:

@@ -166,6 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench-loop", help="benchmark: both stations live at run.rate_hz; tick "
                        "lateness, overruns, CPU per process")
     add_scenario_args(p, optional=True)
+    p.set_defaults(scenario="steady")  # bounded for the whole run (the paper's PPC diverges)
     p.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
     p.add_argument("--session", default=None)
     p.add_argument("--transport", choices=("udp", "tcp"), default="udp")

@@ -186,6 +186,12 @@ def _bench_loop_once(args, telemetry: bool | None) -> int:
             rows.append((role, lat["p50"], lat["p99"], lat.get("p999"), lat["max"],
                          live["overruns"], live["ticks"], live["cpu_fraction"],
                          live["scheduler"]))
+            summ = json.loads(f.read_text())
+            if summ[role].get("stopped_reason"):
+                print(f"teleop bench-loop: NOTE the {role} stopped early "
+                      f"({summ[role]['stopped_reason']}) after {live['ticks']} ticks: the "
+                      f"figures cover only that; use a bounded scenario (default: steady)",
+                      file=sys.stderr)
             if "telemetry" in live:
                 rate = json.loads(f.read_text())["rate_hz"]
                 tel[role] = (live["telemetry"], live["ticks"] / rate)

@@ -284,7 +284,10 @@ def run(role: str, args) -> int:
             inbox.drain()
             pacer.start(t0_ns)
             cpu0, wall0 = time.process_time(), time.perf_counter()
-            interrupted = _loop(station, pacer, inbox, pub, tel, stop)
+            try:
+                interrupted = _loop(station, pacer, inbox, pub, tel, stop)
+            finally:
+                pacer.finish()
             cpu = (time.process_time() - cpu0) / max(1e-9, time.perf_counter() - wall0)
             if interrupted:
                 note = f"interrupted by {stop.signal} at t = {station.k * station.dt:.3f} s"

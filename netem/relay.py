@@ -287,10 +287,12 @@ class Relay:
                 self.sched = "SCHED_OTHER (--realtime off)"
             gc.collect()
             gc.freeze()
+            gc.disable()  # a full collection stalls releases for 15-35 ms; young ones run below
             if ready is not None:
                 ready(self)
             self._loop(stats_pub)
         finally:
+            gc.enable()
             for s in subs:
                 try:
                     s.undeclare()
@@ -310,6 +312,7 @@ class Relay:
             self._release()
             now = mono()
             if self.stats_period_ns and now >= next_stats:
+                gc.collect(1)  # the young generations only: ~0.1 ms, never the whole heap
                 self._update_out_estimates()
                 try:
                     snap = self.snapshot()

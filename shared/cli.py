@@ -1,4 +1,9 @@
-"""The `teleop` command: sim, show, demo, bench (each subcommand is a small function)."""
+"""teleop: the networked haptic teleoperation emulator (offline twin, live demo, tools).
+
+Offline: sim, show, sweep, profile. Live: demo (netem + slave + master on this machine; the
+processes alone are teleop-master, teleop-slave, teleop-netem). Benchmarks: bench, bench-loop,
+bench-netem, bench-plant.
+"""
 
 from __future__ import annotations
 
@@ -123,7 +128,8 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="teleop", description=__doc__)
+    ap = argparse.ArgumentParser(prog="teleop", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     p = sub.add_parser("sim", help="run a scenario offline (virtual time), write summary + trace")

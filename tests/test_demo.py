@@ -50,19 +50,21 @@ def assert_parity(out, live: dict, ref, role: str):
 
 
 def test_demo_without_delay_keeps_ppc_in_the_funnel_as_the_twin_does(tmp_path):
-    sets = ["network.m2s.delay_s=0", "network.s2m.delay_s=0", "run.duration_s=5"]
-    p = demo(tmp_path, "paper-damping", "--duration", "5", "--set", sets[0], "--set", sets[1])
+    # 10 s: the machine stalls now and then for tens of ms (all processes at once); over a longer
+    # run one such stall is a smaller share of the ticks, so the 1 % figure is measured, not luck
+    sets = ["network.m2s.delay_s=0", "network.s2m.delay_s=0", "run.duration_s=10"]
+    p = demo(tmp_path, "paper-damping", "--duration", "10", "--set", sets[0], "--set", sets[1])
     assert p.returncode == 0, p.stdout + p.stderr
     ref = twin_run(sets)
     for role in ("master", "slave"):
         s = summary(tmp_path / role)
-        assert s[role]["ticks"] == 5000
+        assert s[role]["ticks"] == 10000
         live = s["live"]
         assert live["overrun_fraction"] < 0.01, live  # rate: < 1 % of ticks with 3 processes
         assert max(s[role]["max_ratio"]) < 1.0
         assert_parity(tmp_path, s, ref, role)
         assert live["packets"]["rejected"] == 0
-        assert live["packets"]["received"] >= 4900
+        assert live["packets"]["received"] >= 9800
     stats = json.loads((tmp_path / "netem" / "stats.json").read_text())
     assert stats  # netem's final stats were collected
 

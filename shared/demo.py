@@ -16,9 +16,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from . import bus, scenario
 from .cli import format_summary
+from .pacing import StallSentinel, attribute_overruns
 from .schema import ConfigError
+from .twin import write_json
 
 
 def _spawn(cmd: list[str], log: Path) -> subprocess.Popen:
@@ -99,6 +103,7 @@ def run_demo(args) -> int:
     limit = time.monotonic() + sc["run.duration_s"] + sc["live.start_timeout_s"] + 30.0
     status: dict[str, int | None] = {}
     failed = False
+    sentinel = StallSentinel().start()  # tells machine-wide stalls from our own overruns
     try:
         while time.monotonic() < limit:
             for role in ("master", "slave"):
@@ -125,9 +130,10 @@ def run_demo(args) -> int:
                 rc = _stop(procs[role])
                 status.setdefault(role, rc)
         rr_demo.finish()
+        machine = sentinel.stop()
     if "netem" in procs and status.get("netem") not in (0, -signal.SIGINT, 130):
         failed = True
-    report = {"session": session, "exit_status": status, "endpoint": ep}
+    report = {"session": session, "exit_status": status, "endpoint": ep, "machine": machine}
     for role in ("master", "slave"):
         f = out / role / "summary.json"
         if f.is_file():
@@ -139,6 +145,16 @@ def run_demo(args) -> int:
             print(f"  {role:6}  live: lateness p50 {_ms(lat.get('p50'))} p99 {_ms(lat.get('p99'))}"
                   f" max {_ms(lat.get('max'))}, overruns {live.get('overrun_fraction', 0) * 100:.2f}"
                   f" %, packets {live.get('packets')}, safe stops {live.get('safe_stops')}")
+            tf = out / role / "trace.npz"
+            if tf.is_file() and "t0_wall_ns" in live:
+                lateness = np.load(tf)["lateness_s"]
+                n, during = attribute_overruns(lateness, live["t0_wall_ns"], 1.0 / s["rate_hz"],
+                                               sentinel)
+                machine[role] = {"overruns": n, "during_machine_stalls": during,
+                                 "own_overrun_fraction": (n - during) / max(1, len(lateness))}
+                print(f"  {role:6}  of its {n} overruns, {during} fell in machine-wide stalls "
+                      f"(seen by an idle reference loop): {n - during} its own "
+                      f"({machine[role]['own_overrun_fraction'] * 100:.2f} % of ticks)")
         else:
             failed = True
             print(f"teleop demo: no summary from the {role} (see {out / role / 'log.txt'})",
@@ -146,6 +162,10 @@ def run_demo(args) -> int:
     nf = out / "netem" / "stats.json"
     if nf.is_file():
         report["netem"] = json.loads(nf.read_text())
+    print(f"teleop demo: machine: {machine['stalls']} stalls of >= 1 ms seen by the idle "
+          f"reference loop ({machine['scheduler']}), {machine['stalled_s'] * 1e3:.0f} ms in all, "
+          f"longest {machine['max_s'] * 1e3:.1f} ms")
+    write_json(out / "machine.json", {k: v for k, v in machine.items()})
     print(f"teleop demo: exit status {status}; summaries in {out}/master, {out}/slave"
           + (f", netem stats in {nf}" if nf.is_file() else ""))
     for role, rc in status.items():

@@ -283,6 +283,7 @@ def run(role: str, args) -> int:
                 time.sleep(0.001)
             inbox.drain()
             pacer.start(t0_ns)
+            t0_wall_ns = time.time_ns() + (t0_ns - time.perf_counter_ns())
             cpu0, wall0 = time.process_time(), time.perf_counter()
             try:
                 interrupted = _loop(station, pacer, inbox, pub, tel, stop)
@@ -300,6 +301,7 @@ def run(role: str, args) -> int:
     live.update({"packets": dict(station.packets), "rejected_reasons": station.rejected_reasons,
                  "safe_stops": list(station.safe_stops), "scheduler": rt,
                  "start_sync": start_sync,
+                 "t0_wall_ns": t0_wall_ns,  # wall-clock instant of t = 0 (this machine's clock)
                  "cpu_fraction": cpu,  # CPU time of the whole process (all threads) / wall time
                  "watchdog_s": station.watchdog_s})
     if note:

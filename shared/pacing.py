@@ -112,3 +112,80 @@ class Pacer:
             "overruns": self.overruns,
             "ticks": self.ticks,
         }
+
+
+class StallSentinel:
+    """A reference loop that does nothing but wake on 1 ms deadlines, to tell machine stalls apart.
+
+    On a shared VM the whole machine stalls now and then for milliseconds (measured here: two
+    bare pacer loops with no network at all missed 0.4 % of their deadlines over 30 s, in bursts
+    of up to 50 ms that hit both at the same instant). The sentinel runs in a thread of an idle
+    process (the demo's) at a real-time priority above every station's and netem's, and sleeps
+    (no spin), so our own processes cannot delay it; what delays it is the machine. It records
+    each late wake-up as a wall-clock interval [deadline, deadline + lateness].
+    """
+
+    PRIORITY = 50  # above the stations (10) and netem (5)
+
+    def __init__(self, period_s: float = 1e-3, threshold_s: float = 1e-3):
+        import threading
+
+        self.period_ns = int(period_s * 1e9)
+        self.threshold_ns = int(threshold_s * 1e9)
+        self.stalls: list[tuple[int, int]] = []  # (wall deadline ns, lateness ns)
+        self.ticks = 0
+        self.scheduler = ""
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-sentinel", daemon=True)
+
+    def start(self) -> StallSentinel:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        set_timer_slack_ns(1)
+        self.scheduler = try_realtime(self.PRIORITY)
+        wall0 = time.time_ns()
+        mono0 = time.perf_counter_ns()
+        k = 0
+        while not self._stop.is_set():
+            k += 1
+            due = mono0 + k * self.period_ns
+            now = time.perf_counter_ns()
+            if due > now:
+                time.sleep((due - now) * 1e-9)
+                now = time.perf_counter_ns()
+            late = now - due
+            if late >= self.threshold_ns:
+                self.stalls.append((wall0 + k * self.period_ns, late))
+                k += late // self.period_ns  # skip the slots the stall swallowed
+            self.ticks = k
+
+    def stop(self) -> dict:
+        self._stop.set()
+        self._thread.join(2.0)
+        total = sum(late for _, late in self.stalls)
+        return {"ticks": self.ticks, "stalls": len(self.stalls),
+                "stalled_s": total * 1e-9,
+                "max_s": max((late for _, late in self.stalls), default=0) * 1e-9,
+                "scheduler": self.scheduler}
+
+    def explains(self, wall_ns: int, late_ns: int, margin_ns: int = 2_000_000) -> bool:
+        """True if [wall_ns, wall_ns + late_ns] overlaps a recorded machine stall (+- margin)."""
+        a0, a1 = wall_ns - margin_ns, wall_ns + late_ns + margin_ns
+        return any(s < a1 and s + d > a0 for s, d in self.stalls)
+
+
+def attribute_overruns(lateness_s, t0_wall_ns: int, period_s: float,
+                       sentinel: StallSentinel) -> tuple[int, int]:
+    """(overruns, those during a machine stall the sentinel saw) for one station's ticks.
+
+    Tick k was due at wall time t0_wall_ns + k * period and started `lateness_s[k]` later; it is
+    an overrun when that is a whole period or more (as `Pacer` counts them).
+    """
+    lat = np.asarray(lateness_s)
+    idx = np.nonzero(lat >= period_s)[0]
+    explained = sum(
+        sentinel.explains(t0_wall_ns + int(round(k * period_s * 1e9)), int(lat[k] * 1e9))
+        for k in idx)
+    return int(idx.size), int(explained)

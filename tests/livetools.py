@@ -74,3 +74,20 @@ def demo(out: Path, *args: str, timeout: float = 120) -> subprocess.CompletedPro
     """`teleop demo ...` as a real subprocess (it cleans up its own children)."""
     return subprocess.run([sys.executable, "-m", "shared.cli", "demo", *args, "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def assert_rate(out: Path, role: str) -> None:
+    """The stations issue's rate figure: overruns below 1 % of ticks, the station's own.
+
+    This machine (a shared VM) stalls now and then for milliseconds, every process at once: two
+    bare pacer loops with no network missed 0.4 % of their 1 ms deadlines over 30 s, in bursts up
+    to 50 ms. `teleop demo` runs an idle reference loop at a real-time priority above the
+    stations' (so our processes cannot delay it) and counts which overruns fell inside a stall it
+    saw too (DIR/machine.json). Asserted: the station's own overruns (the rest) < 1 % of ticks,
+    and, so that a badly broken run cannot hide behind stalls, all overruns < 10 %."""
+    s = json.loads((out / role / "summary.json").read_text())
+    m = json.loads((out / "machine.json").read_text())
+    live, mine = s["live"], m[role]
+    assert mine["overruns"] == live["overruns"], (mine, live["overruns"])
+    assert mine["own_overrun_fraction"] < 0.01, (mine, m, live["tick_lateness_s"])
+    assert live["overrun_fraction"] < 0.10, (live, m)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from livetools import demo, processes, summary
+from livetools import assert_rate, demo, processes, summary
 from shared import bus, scenario, twin
 
 
@@ -50,8 +50,6 @@ def assert_parity(out, live: dict, ref, role: str):
 
 
 def test_demo_without_delay_keeps_ppc_in_the_funnel_as_the_twin_does(tmp_path):
-    # 10 s: the machine stalls now and then for tens of ms (all processes at once); over a longer
-    # run one such stall is a smaller share of the ticks, so the 1 % figure is measured, not luck
     sets = ["network.m2s.delay_s=0", "network.s2m.delay_s=0", "run.duration_s=10"]
     p = demo(tmp_path, "paper-damping", "--duration", "10", "--set", sets[0], "--set", sets[1])
     assert p.returncode == 0, p.stdout + p.stderr
@@ -60,7 +58,7 @@ def test_demo_without_delay_keeps_ppc_in_the_funnel_as_the_twin_does(tmp_path):
         s = summary(tmp_path / role)
         assert s[role]["ticks"] == 10000
         live = s["live"]
-        assert live["overrun_fraction"] < 0.01, live  # rate: < 1 % of ticks with 3 processes
+        assert_rate(tmp_path, role)  # rate: < 1 % of ticks with all three processes running
         assert max(s[role]["max_ratio"]) < 1.0
         assert_parity(tmp_path, s, ref, role)
         assert live["packets"]["rejected"] == 0
@@ -79,7 +77,7 @@ def test_demo_small_delays_over_tcp_match_the_twin(tmp_path):
     for role in ("master", "slave"):
         s = summary(tmp_path / role)
         assert s[role]["ticks"] == 5000
-        assert s["live"]["overrun_fraction"] < 0.01, s["live"]
+        assert_rate(tmp_path, role)
         assert_parity(tmp_path, s, ref, role)
 
 

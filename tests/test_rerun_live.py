@@ -15,6 +15,7 @@ from collections import defaultdict
 import numpy as np
 import pytest
 from conftest import teleop
+from livetools import assert_rate
 from rerun.chunk import RrdReader
 
 SIDES = ("master", "slave")
@@ -59,7 +60,7 @@ def test_demo_save_gives_one_recording_of_all_three_processes(tmp_path):
             assert rows[f"/{side}/{p}"] == n, (side, p, rows[f"/{side}/{p}"], n)
         assert rows[f"/world/{side}"] > 0
         assert summ["live"]["telemetry"]["dropped"] == 0
-        assert summ["live"]["overrun_fraction"] < 0.01, summ["live"]  # telemetry on
+        assert_rate(out, side)  # telemetry on: still < 1 % of ticks (livetools.assert_rate)
     netem = json.loads((out / "netem" / "stats.json").read_text())
     for d in ("m2s", "s2m"):
         assert rows[f"/net/{d}/delay_ms"] == netem[d]["delivered"] > 0

@@ -215,6 +215,8 @@ def _bench_loop_once(args, telemetry: bool | None) -> int:
             if "telemetry" in live:
                 rate = json.loads(f.read_text())["rate_hz"]
                 tel[role] = (live["telemetry"], live["ticks"] / rate)
+        mf = Path(tmp) / "machine.json"
+        machine = json.loads(mf.read_text()) if mf.is_file() else {}
         nf = Path(tmp) / "netem" / "stats.json"
         netem_cpu = None
         if nf.is_file():
@@ -230,6 +232,12 @@ def _bench_loop_once(args, telemetry: bool | None) -> int:
               f"{mx * 1e3:8.3f} {ov:5d}/{n:<5d} {cpu * 100:5.1f}%  {sch}")
     if netem_cpu is not None:
         print(f"{'netem':8} {'':>8} {'':>8} {'':>9} {'':>8} {'':>10} {netem_cpu * 100:5.1f}%")
+    if machine:
+        own = ", ".join(f"{r} {machine[r]['overruns'] - machine[r]['during_machine_stalls']}"
+                        for r in ("master", "slave") if r in machine)
+        print(f"machine: {machine['stalls']} stalls >= 1 ms of an idle reference loop, "
+              f"{machine['stalled_s'] * 1e3:.0f} ms in all (longest {machine['max_s'] * 1e3:.1f} "
+              f"ms); overruns outside them (the stations' own): {own}")
     for role, (t, secs) in tel.items():
         cpu = t.get("sender_cpu_s")
         print(f"{role + ' telemetry':16} sender {t['sender']}: CPU "

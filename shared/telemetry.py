@@ -631,6 +631,7 @@ class Telemetry:
         self._pacer = None
         self._closed = False
         self._last_net_t = 0.0
+        self._last_net_dir: dict[str, float] = {}  # per direction: its points stay monotone
         self._bind()
 
     def _bind(self) -> None:
@@ -800,6 +801,12 @@ class Telemetry:
             t_rel, meas_ms = t + meas, meas * 1e3
         else:
             t_rel, meas_ms = t + target_s, math.nan
+        # releases are in order, but their measured session times jitter (a late release, a
+        # sender's late tick): keep the timeline monotone, as for every other entity
+        last = self._last_net_dir.get(direction)
+        if last is not None and t_rel < last:
+            t_rel = last
+        self._last_net_dir[direction] = t_rel
         self._last_net_t = t_rel
         self._rings[direction].push((t_rel, target_s * 1e3, meas_ms))
 

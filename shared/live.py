@@ -237,7 +237,8 @@ def run(role: str, args) -> int:
         # no warm-up put: netem would relay it into the run as a bad packet (and the first put
         # measured 28 us here, not slow)
         pub = bus.declare_state_publisher(zs, bus.state_key(session, role, "tx"), warm=False)
-        inbox = bus.RingInbox(zs, rx_key)
+        # room for ~1 s of packets: after a stall of the machine nothing is lost in the ring
+        inbox = bus.RingInbox(zs, rx_key, capacity=1024)
         hello = _hello_payload(role, sc)
         qs = [zs.declare_queryable(key(session, role, "hello"),
                                    lambda q: q.reply(q.key_expr, hello))]

@@ -193,7 +193,9 @@ def test_live_loss_is_the_twins_schedule_same_seed_same_lost_packets():
 
     sets = ["network.m2s.delay_s=0.02", "network.s2m.delay_s=0.02", "network.m2s.loss=0.05",
             "network.m2s.ge_p=0.01", "network.m2s.ge_r=0.3", "run.seed=11"]
-    r = run_loopback("paper-damping", sets, duration_s=2.0)
+    # over TCP: a datagram lost on the way *to* netem (seen under load) would shift every
+    # arrival index after it, and the comparison is by arrival index
+    r = run_loopback("paper-damping", sets, duration_s=2.0, transport="tcp")
     x = r["m2s"]
     got = set(np.round(x["t_send_s"] * 1000).astype(int))
     live_lost = {k for k in range(x["sent"]) if k not in got}
@@ -216,7 +218,7 @@ def test_live_jitter_follows_the_same_channel_model_packet_by_packet():
     sets = ["network.m2s.delay_s=0.03", "network.m2s.jitter_s=0.005",
             "network.m2s.jitter_dist=normal", "network.m2s.jitter_corr_s=0.2",
             "network.s2m.delay_s=0.02", "run.seed=5"]
-    r = run_loopback("paper-damping", sets, duration_s=2.0)
+    r = run_loopback("paper-damping", sets, duration_s=2.0, transport="tcp")  # see above
     x = r["m2s"]
     ch = make_channels(scenario.load("paper-damping", sets).values)["m2s"]
     for _ in range(r["netem"]["m2s"]["received"] - x["sent"]):  # the warm-up put

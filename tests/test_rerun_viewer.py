@@ -81,7 +81,18 @@ def test_headless_viewer_renders_a_twin_run(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     png = tmp_path / "shot.png"
-    res = screenshot(tmp_path / "run.rrd", png)
+    # `--screenshot-to` fires once the viewer is up, which on a loaded machine can be before it
+    # has ingested the file (seen once in CI: a blank frame). Up to three tries, each a fresh
+    # viewer; the asserts below judge the last one.
+    for _attempt in range(3):
+        png.unlink(missing_ok=True)
+        res = screenshot(tmp_path / "run.rrd", png)
+        if not png.is_file():
+            break
+        shot = np.asarray(PIL.open(png).convert("RGB"))
+        n = shot.shape[0] * shot.shape[1]
+        if near(shot, MASTER_BLUE) > 0.0025 * n and near(shot, SLAVE_ORANGE) > 0.0025 * n:
+            break
     if not png.is_file():
         low = res.stdout.lower()
         if any(k in low for k in ("no graphics adapter", "failed to create", "vulkan", "adapter")):

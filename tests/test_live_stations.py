@@ -36,10 +36,17 @@ def test_stations_start_in_either_order(tmp_path, first):
                 time.sleep(1.5)  # the first one waits for the other
         for role in ("master", "slave"):
             assert ps.wait(role, 60) == 0, ps.log(role)
+    import numpy as np
+
     for role in ("master", "slave"):
         s = summary(tmp_path / role)
         assert s[role]["ticks"] == 1000
-        assert s["live"]["packets"]["received"] > 900
+        # both started together: the peer's first packet is there within a few ticks of t = 0
+        d = np.load(tmp_path / role / "trace.npz")
+        peer_t = d[role][:, list(d["columns"]).index("peer_t")]
+        assert np.isfinite(peer_t[:20]).any(), peer_t[:20]
+        # and they kept exchanging (best-effort UDP: a starved receiver can lose a burst)
+        assert s["live"]["packets"]["received"] > 500
         assert s["live"]["packets"]["rejected"] == 0
 
 

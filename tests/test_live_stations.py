@@ -188,9 +188,26 @@ def test_a_flood_of_bad_packets_is_counted_and_never_reaches_the_controller(tmp_
     assert 0.9 * sent <= bad <= sent
     assert pk["rejected"] >= 0.6 * sent and pk["stale"] >= 0.15 * sent
     assert set(flooded["live"]["rejected_reasons"]) == {"length", "magic", "non-finite"}
-    # and the run's metrics equal a clean run's within live timing noise
-    for key in ("max_ratio", "rms_tail"):
-        for a, b in zip(clean["slave"][key], flooded["slave"][key]):
-            assert abs(a - b) <= 0.02 * max(abs(a), 1e-3) + 2e-3, (key, a, b)
+    # nothing of it reached the controller: the peer data in use only ever got newer (an
+    # accepted old-seq packet, sent at t = 0, would take peer_t back to 0) and stayed finite
+    import numpy as np
+
+    d = np.load(tmp_path / "flooded" / "slave" / "trace.npz")
+    tr, cols = d["slave"], list(d["columns"])
+    peer_t = tr[:, cols.index("peer_t")]
+    seen = peer_t[np.isfinite(peer_t)]
+    assert seen.size > 2500 and np.all(np.diff(seen) >= 0)
+    assert np.isfinite(tr[:, [cols.index(c) for c in ("q1", "q2", "e1", "e2", "tau1", "tau2")]]).all()
+    # and the run's metrics equal a clean run's within live timing noise: without delay the error
+    # is 1e-5-1e-3 rad, and a stall of the machine (tens of ms, seen here) moves it by ~1e-3;
+    # max |e|/rho is the initial one (0.21) in both. Tolerances: max |e|/rho within 0.05, RMS
+    # error over the run within 25 % + 1e-3 rad.
+    for a, b in zip(clean["slave"]["max_ratio"], flooded["slave"]["max_ratio"]):
+        assert abs(a - b) <= 0.05, ("max_ratio", a, b)
+    dc = np.load(tmp_path / "clean" / "slave" / "trace.npz")["slave"]
+    for j in ("e1", "e2"):
+        rc = np.sqrt(np.mean(dc[:, cols.index(j)] ** 2))
+        rf = np.sqrt(np.mean(tr[:, cols.index(j)] ** 2))
+        assert abs(rc - rf) <= 0.25 * rc + 1e-3, (j, rc, rf)
     assert flooded["slave"]["violation_fraction"] == [0.0, 0.0]
     assert json.dumps(flooded)  # finite, serialisable

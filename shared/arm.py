@@ -85,6 +85,13 @@ def friction_torque(p: ArmParams, dq1: float, dq2: float) -> tuple[float, float]
     return (p.viscous[0] * dq1 + p.coulomb[0] * s1, p.viscous[1] * dq2 + p.coulomb[1] * s2)
 
 
+def friction_constants(p: ArmParams) -> tuple:
+    """What an inlined sub-step loop needs of friction and disturbance, unpacked once per tick:
+    (friction on, smooth sign, f_d1, f_d2, k1, k2, 1 / coulomb_v0, disturbance gain or 0)."""
+    return (p.friction, p.coulomb_model == "smooth", p.viscous[0], p.viscous[1], p.coulomb[0],
+            p.coulomb[1], 1.0 / p.coulomb_v0, p.disturbance_gain if p.disturbance else 0.0)
+
+
 def disturbance_torque(p: ArmParams, t: float, q1, q2, dq1, dq2) -> tuple[float, float]:
     """tau_d = [0.3 q1 dq1 sin t, 0.3 q2 dq2 sin t]."""
     if not p.disturbance:
@@ -173,12 +180,7 @@ class AnalyticPlant:
         alpha, beta, dm = p.alpha, p.beta, p.delta_m
         ga = (p.m1 + p.m2) * p.g * p.l1
         gb = p.m2 * p.g * p.l2
-        fric = p.friction
-        smooth = p.coulomb_model == "smooth"
-        fv1, fv2 = p.viscous
-        fc1, fc2 = p.coulomb
-        iv0 = 1.0 / p.coulomb_v0
-        dg = p.disturbance_gain if p.disturbance else 0.0
+        fric, smooth, fv1, fv2, fc1, fc2, iv0, dg = friction_constants(p)
         cos, sin, tanh = math.cos, math.sin, math.tanh
         q1, q2 = self.q
         dq1, dq2 = self.dq

@@ -28,7 +28,7 @@ import math
 
 import pymunk
 
-from .arm import ArmParams, acceleration
+from .arm import ArmParams, acceleration, friction_constants
 
 # collision types
 TIP = 1
@@ -187,12 +187,7 @@ class PymunkPlant:
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n
         p = self.p
-        fric = p.friction
-        smooth = p.coulomb_model == "smooth"
-        fv1, fv2 = p.viscous
-        fc1, fc2 = p.coulomb
-        iv0 = 1.0 / p.coulomb_v0
-        dg = p.disturbance_gain if p.disturbance else 0.0
+        fric, smooth, fv1, fv2, fc1, fc2, iv0, dg = friction_constants(p)
         sin, tanh = math.sin, math.tanh
         step = self.space.step
         if self._lib is not None:  # Chipmunk's getters and setters, without pymunk's properties

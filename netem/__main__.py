@@ -1,8 +1,9 @@
-"""`python -m netem` / `teleop-netem SCENARIO --session S`: the network emulator process."""
+"""`python -m netem` / `teleop-netem SCENARIO --session S`: the network emulator process (the relay
+loop is shared/relay.py)."""
 
 import sys
 
-from netem.relay import main
+from shared.relay import main
 
 
 def run() -> int:

@@ -219,23 +219,3 @@ class AnalyticPlant:
         self.q = [q1, q2]
         self.dq = [dq1, dq2]
         return first
-
-    def advance_reference(self, t: float, dt: float, tau, ext_fn):
-        """The same integration written with `acceleration` (slow; the fast path is tested on it)."""
-        n = max(1, math.ceil(dt / self.substep_s - 1e-9))
-        h = dt / n
-        q1, q2 = self.q
-        dq1, dq2 = self.dq
-        for i in range(n):
-            ts = t + i * h
-            e1, e2 = ext_fn(ts, q1, q2, dq1, dq2)
-            a1, a2 = acceleration(self.p, ts, q1, q2, dq1, dq2, tau[0] + e1, tau[1] + e2)
-            if i == 0:
-                first = ((a1, a2), (e1, e2))
-            dq1 += h * a1
-            dq2 += h * a2
-            q1 += h * dq1
-            q2 += h * dq2
-        self.q = [q1, q2]
-        self.dq = [dq1, dq2]
-        return first

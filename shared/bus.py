@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+import time
 from pathlib import Path
 
 import zenoh
@@ -159,6 +160,20 @@ def loopback_only(conf: zenoh.Config) -> bool:
     runs on this machine and shares its wall clock."""
     eps = endpoints(conf)
     return bool(eps) and all(_is_loopback(e) for e in eps)
+
+
+def open_session(conf: zenoh.Config, timeout_s: float, stopped=lambda: False):
+    """`zenoh.open(conf)`, retried every 0.2 s: in client mode it raises while the endpoint does
+    not listen yet (processes may start in any order). None after `timeout_s` or once
+    `stopped()` is true."""
+    limit = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception:  # noqa: BLE001 - zenoh raises its own error type
+            if stopped() or time.monotonic() > limit:
+                return None
+            time.sleep(0.2)
 
 
 def state_key(session: str, role: str, direction: str) -> str:

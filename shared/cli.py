@@ -49,7 +49,9 @@ def cmd_show(args) -> int:
 
 
 def cmd_sim(args) -> int:
-    from . import scenario, twin
+    import numpy as np
+
+    from . import results, scenario, twin
 
     try:
         sc = scenario.load(args.scenario, args.sets)
@@ -58,8 +60,9 @@ def cmd_sim(args) -> int:
     out = Path(args.out)
     run = twin.TwinRun(sc)
     summ = run.run()
-    twin.write_trace(out / "trace.npz", run)
-    twin.write_json(out / "summary.json", summ)
+    results.write_trace(out / "trace.npz", (run.master, run.slave),
+                        scenario=np.array(sc.canonical_json()))
+    results.write_json(out / "summary.json", summ)
     from .telemetry import log_twin_run, rerun_enabled
 
     if rerun_enabled(args):  # same entities as a live run, from the trace arrays (exact)

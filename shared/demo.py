@@ -22,7 +22,7 @@ from . import bus, scenario
 from .cli import format_summary
 from .pacing import StallSentinel, attribute_overruns
 from .schema import ConfigError
-from .twin import write_json
+from .results import write_json
 
 
 def _spawn(cmd: list[str], log: Path) -> subprocess.Popen:

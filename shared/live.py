@@ -25,15 +25,14 @@ import threading
 import time
 from pathlib import Path
 
-import zenoh
 
-from . import bus, metrics, scenario
+from . import bus, metrics, scenario, telemetry
 from .cli import add_scenario_args, fail_config
 from .pacing import Pacer, set_timer_slack_ns, try_realtime
 from .profiles import nominal_delay_s
 from .schema import ConfigError
 from .station import PEER, Station
-from .twin import write_atomic, write_json
+from .results import write_json, write_trace
 
 EXIT_MISMATCH = 2
 
@@ -53,12 +52,7 @@ def build_parser(role: str) -> argparse.ArgumentParser:
     ap.add_argument("--direct", action="store_true",
                     help="no netem: read the peer's tx key instead of our rx key")
     bus.add_zenoh_args(ap)
-    try:
-        from . import telemetry
-
-        telemetry.add_rerun_args(ap)
-    except ImportError:  # telemetry arrives with its issue
-        pass
+    telemetry.add_rerun_args(ap)
     return ap
 
 
@@ -194,18 +188,6 @@ class SlaveStart:
         self.event.set()
 
 
-def open_session(conf, timeout_s: float, stop: Stop):
-    """zenoh.open, retried: in client mode it raises while the listener is not up yet."""
-    limit = time.monotonic() + timeout_s
-    while True:
-        try:
-            return zenoh.open(conf)
-        except Exception:  # noqa: BLE001 - zenoh raises its own error type
-            if stop.set or time.monotonic() > limit:
-                return None
-            time.sleep(0.2)
-
-
 def run(role: str, args) -> int:
     try:
         sc = scenario.load(args.scenario, args.sets)
@@ -218,7 +200,6 @@ def run(role: str, args) -> int:
     rx_key = bus.state_key(session, peer, "tx") if args.direct else bus.state_key(session, role,
                                                                                  "rx")
     station = Station(role, sc.values, record=True)
-    from . import telemetry  # Rerun: off (None) unless a Rerun flag is given
 
     # started here, before Zenoh and real-time priority: its sender process takes ~1 s to start
     tel = (telemetry.Telemetry(args, session, role, sc.values).start()
@@ -228,7 +209,7 @@ def run(role: str, args) -> int:
     except ConfigError as exc:
         return fail_config(exc)
     note = ""
-    zs = open_session(conf, sc["live.start_timeout_s"], stop)
+    zs = bus.open_session(conf, sc["live.start_timeout_s"], lambda: stop.set)
     if zs is None:
         print(f"teleop-{role}: could not open a Zenoh session (is the peer or netem listening at "
               f"the --connect endpoint?) within live.start_timeout_s", file=sys.stderr)
@@ -316,7 +297,9 @@ def run(role: str, args) -> int:
         live["telemetry"] = tel.summary()  # sender CPU (its own process), batches, dropped
     if args.out:
         out = Path(args.out)
-        write_station_trace(out / "trace.npz", station, pacer)
+        # + lateness_s: each tick's start minus its deadline, s
+        write_trace(out / "trace.npz", (station,),
+                    lateness_s=pacer.lateness_s[: min(pacer.ticks, pacer.lateness_s.shape[0])])
         write_json(out / "summary.json", summ)
     lat = live["tick_lateness_s"]
     print(f"teleop-{role}: done, {station.rows} ticks, lateness p50 {_us(lat['p50'])} "
@@ -324,20 +307,6 @@ def run(role: str, args) -> int:
           f"{live['overrun_fraction'] * 100:.2f} %, packets {station.packets}"
           + (f", {note}" if note else ""), file=sys.stderr)
     return 0
-
-
-def write_station_trace(path: Path, st: Station, pacer: Pacer) -> None:
-    """trace.npz of a live station: `columns`, `<role>` (ticks x columns), `lateness_s`."""
-    import io
-
-    import numpy as np
-
-    from .station import COLUMNS
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, columns=np.array(COLUMNS), **{st.role: st.recorded()},
-                        lateness_s=pacer.lateness_s[: min(pacer.ticks, pacer.lateness_s.shape[0])])
-    write_atomic(path, buf.getvalue())
 
 
 def _us(x):

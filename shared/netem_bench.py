@@ -445,7 +445,7 @@ def cmd_bench_netem(args) -> int:
             h.wait(5)
     print(format_result(r) + (f"\n  with {args.hogs} CPU hog process(es)" if args.hogs else ""))
     if args.json:
-        from .twin import write_json
+        from .results import write_json
 
         slim = {k: v for k, v in r.items() if k not in ("stats_messages", "netem_output")}
         for d in ROLE_OF:

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from .channel import DEFAULTS, DISTS, ORDERS, VARYING, Timeline
-from .schema import ConfigError, Field, non_negative
+from .schema import ConfigError, Field, check_value, non_negative
 
 DIRECTIONS = ("m2s", "s2m")
 PRESET_DIR = Path(__file__).parent / "profiles"
@@ -131,28 +131,7 @@ NETWORK_FIELDS: dict[str, Field] = _network_fields()
 def _check(where: str, name: str, v: Any, kinds: dict | None = None) -> Any:
     """Type and range check of one per-direction parameter; `where` prefixes the error field."""
     kind, _, _, check, choices = (kinds or _DIR_FIELDS)[name]
-    if kind == "float":
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(where, f"expected a number, got {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise ConfigError(where, f"must be finite, got {v!r}")
-    elif kind == "int":
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(where, f"expected an integer, got {v!r}")
-    elif kind == "bool":
-        if not isinstance(v, bool):
-            raise ConfigError(where, f"expected true or false, got {v!r}")
-    elif kind == "str":
-        if not isinstance(v, str):
-            raise ConfigError(where, f"expected a string, got {v!r}")
-        if choices and v not in choices:
-            raise ConfigError(where, f"must be one of {', '.join(choices)}; got {v!r}")
-    if check is not None:
-        msg = check(v)
-        if msg:
-            raise ConfigError(where, msg)
-    return v
+    return check_value(where, kind, v, choices, check)
 
 
 _KF_KINDS = {

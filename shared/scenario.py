@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .schema import ConfigError, Field, all_non_negative, all_positive, non_negative, positive
+from .schema import (ConfigError, Field, all_non_negative, all_positive, check_value, non_negative,
+                     positive)
 from .environment import CONTACT_KINDS, check_placement
 from .operator import waypoint_error
 
@@ -213,39 +214,7 @@ def _check(key: str, v: Any) -> Any:
         close = [k for k in FIELDS if k.split(".")[-1] == key.split(".")[-1]]
         hint = f" (did you mean {', '.join(close)}?)" if close else ""
         raise ConfigError(key, f"unknown key{hint}")
-    k = fd.kind
-    if k == "float":
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(key, f"expected a number, got {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise ConfigError(key, f"must be finite, got {v!r}")
-    elif k == "int":
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(key, f"expected an integer, got {v!r}")
-    elif k == "bool":
-        if not isinstance(v, bool):
-            raise ConfigError(key, f"expected true or false, got {v!r}")
-    elif k == "str":
-        if not isinstance(v, str):
-            raise ConfigError(key, f"expected a string, got {v!r}")
-        if fd.choices and v not in fd.choices:
-            raise ConfigError(key, f"must be one of {', '.join(fd.choices)}; got {v!r}")
-    elif k == "floats":
-        if not isinstance(v, list) or any(
-            isinstance(x, bool) or not isinstance(x, (int, float)) for x in v
-        ):
-            raise ConfigError(key, f"expected a list of numbers, got {v!r}")
-        v = [float(x) for x in v]
-        if fd.length is not None and len(v) != fd.length:
-            raise ConfigError(key, f"expected {fd.length} numbers, got {len(v)}")
-        if not all(math.isfinite(x) for x in v):
-            raise ConfigError(key, "every entry must be finite")
-    if fd.check is not None:
-        msg = fd.check(v)
-        if msg:
-            raise ConfigError(key, msg)
-    return v
+    return check_value(key, fd.kind, v, fd.choices, fd.check, fd.length)
 
 
 def parse_set(item: str) -> tuple[str, Any]:

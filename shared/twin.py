@@ -10,19 +10,14 @@ two live processes.
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 import time
-from pathlib import Path
 
-import numpy as np
 
 from . import metrics
 from .channel import Channel
 from .profiles import direction_spec, nominal_delay_s
 from .scenario import Scenario
-from .station import COLUMNS, Station
+from .station import Station
 
 ARRIVAL_LAG_S = 1e-6  # "strictly after": a packet due at t_k is seen at t_(k+1)
 
@@ -70,34 +65,3 @@ class TwinRun:
         out["events"] = [{"t_s": round(t, 9), "text": txt}
                          for t, txt in sorted(self.master.events + self.slave.events)]
         return out
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write to a temporary file beside `path`, then rename: never a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a result file is an ordinary file
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json(path: Path, obj) -> None:
-    write_atomic(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
-
-
-def write_trace(path: Path, run: TwinRun) -> None:
-    """trace.npz: `columns` (names), `master` and `slave` (ticks x columns), `scenario` (JSON)."""
-    import io
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, columns=np.array(COLUMNS), master=run.master.recorded(),
-                        slave=run.slave.recorded(),
-                        scenario=np.array(run.scenario.canonical_json()))
-    write_atomic(path, buf.getvalue())

@@ -103,6 +103,26 @@ def test_halving_the_step_changes_the_trajectory_little():
     assert np.max(np.abs(final(1e-4) - final(5e-5))) < 2e-3
 
 
+def advance_reference(plant, t, dt, tau, ext_fn):
+    """The integration of AnalyticPlant.advance written with `acceleration`, as the oracle."""
+    n = max(1, math.ceil(dt / plant.substep_s - 1e-9))
+    h = dt / n
+    q1, q2 = plant.q
+    dq1, dq2 = plant.dq
+    for i in range(n):
+        ts = t + i * h
+        e1, e2 = ext_fn(ts, q1, q2, dq1, dq2)
+        a1, a2 = acceleration(plant.p, ts, q1, q2, dq1, dq2, tau[0] + e1, tau[1] + e2)
+        if i == 0:
+            first = ((a1, a2), (e1, e2))
+        dq1 += h * a1
+        dq2 += h * a2
+        q1 += h * dq1
+        q2 += h * dq2
+    plant.q, plant.dq = [q1, q2], [dq1, dq2]
+    return first
+
+
 def test_fast_integrator_equals_the_reference_written_with_acceleration():
     a = AnalyticPlant(P, [0.3, 0.5])
     b = AnalyticPlant(P, [0.3, 0.5])
@@ -111,7 +131,7 @@ def test_fast_integrator_equals_the_reference_written_with_acceleration():
     ext = damping([10, 10])
     for k in range(500):
         ra = a.advance(k * 1e-3, 1e-3, (1.0, -2.0), ext)
-        rb = b.advance_reference(k * 1e-3, 1e-3, (1.0, -2.0), ext)
+        rb = advance_reference(b, k * 1e-3, 1e-3, (1.0, -2.0), ext)
         assert np.allclose(ra, rb, rtol=1e-12, atol=1e-12)
     assert np.allclose(a.q + a.dq, b.q + b.dq, rtol=1e-12, atol=1e-12)
 

@@ -70,15 +70,8 @@ def _watch_master(ep: str, session: str):
     """A third-party Zenoh client reading the master's stream (as the README says one can)."""
     conf = bus.zenoh_config(type("A", (), {"mode": "client", "connect": [ep], "listen": [],
                                            "zenoh_config": None, "transport": "udp"})())
-    limit = time.monotonic() + 30
-    while True:  # in client mode open() fails until the station listens
-        try:
-            zs = zenoh.open(conf)
-            break
-        except zenoh.ZError:
-            if time.monotonic() > limit:
-                raise
-            time.sleep(0.2)
+    zs = bus.open_session(conf, 30)  # in client mode open() fails until the station listens
+    assert zs is not None, f"no station listens at {ep}"
     sub = zs.declare_subscriber(bus.state_key(session, "master", "tx"),
                                 zenoh.handlers.RingChannel(4096))
     return zs, sub

@@ -104,7 +104,7 @@ def test_sigterm_prints_summary_writes_stats_and_exits_cleanly(tmp_path):
 
 
 def test_hop_compensation_auto_is_off_unless_every_endpoint_is_loopback():
-    from netem.relay import _loopback_only
+    from shared.relay import _loopback_only
 
     ap = argparse.ArgumentParser()
     bus.add_zenoh_args(ap)
@@ -122,7 +122,7 @@ def test_hop_compensation_auto_is_off_unless_every_endpoint_is_loopback():
 
 def test_short_payloads_are_relayed_uncompensated():
     """An opaque payload too short for a timestamp still goes through the channel."""
-    from netem.relay import Relay
+    from shared.relay import Relay
     from shared.channel import Channel
 
     relay = Relay({"m2s": Channel({"delay_s": 0.0}), "s2m": Channel({"delay_s": 0.0})}, "both")

@@ -1,0 +1,47 @@
+"""Result files: written atomically (temporary file, then rename), never half-written.
+
+summary.json (`write_json`) and the per-tick trace (`write_trace`) of the twin and the live
+stations alike; the demo's machine.json and netem's final stats use `write_json` too.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .station import COLUMNS
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary file beside `path`, then rename: never a half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a result file is an ordinary file
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: Path, obj) -> None:
+    write_atomic(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+
+
+def write_trace(path: Path, stations, **extra) -> None:
+    """trace.npz: `columns` (the names of COLUMNS), one array per station named by its role
+    (ticks x columns), and any `extra` arrays (the twin's `scenario`, a live station's
+    `lateness_s`)."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, columns=np.array(COLUMNS),
+                        **{st.role: st.recorded() for st in stations}, **extra)
+    write_atomic(path, buf.getvalue())

@@ -1095,7 +1095,7 @@ class DemoRecording:
 
     def argv(self, role: str) -> list[str]:
         """The Rerun flags for one child (`role` in master, slave, netem)."""
-        if not self.enabled or not _shell_takes_rerun_flags(role):
+        if not self.enabled:  # every process shell takes the Rerun flags
             return []
         out: list[str] = []
         if getattr(self.args, "save", None):
@@ -1134,23 +1134,6 @@ class DemoRecording:
                 pass
             self.server.wait(5)
         return done
-
-
-def _shell_takes_rerun_flags(role: str) -> bool:
-    """Whether a process shell's parser has the Rerun flags (found in its source, without
-    importing the shell: shared imports no shell)."""
-    import importlib.util
-
-    spec = importlib.util.find_spec("netem" if role == "netem" else f"{role}_station")
-    if spec is None or not spec.submodule_search_locations:
-        return False
-    if role != "netem":
-        return True  # the stations take them through shared/live.py
-    return any(
-        "add_rerun_args(" in f.read_text(errors="replace")
-        for d in spec.submodule_search_locations
-        for f in Path(d).glob("*.py")
-    )
 
 
 def _free_tcp_port() -> int:
